@@ -1,0 +1,108 @@
+"""sensor_msgs/JointState <-> actuator readings, joint readings, torque and force commands."""
+
+import math
+
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+from dualjoint_ros.core.signals import ActuatorReading, ForceCommand, JointReading
+from msg_adapters.errors import MessageError
+from msg_adapters.time import stamp_from_ns
+
+ACTUATOR_NAMES = ('actuator_1', 'actuator_2')
+JOINT_NAME = 'joint'
+
+
+def _order(msg, names):
+    """Return the index in msg.name of each expected name (any order, no extras missing)."""
+    present = list(msg.name)
+    try:
+        order = [present.index(name) for name in names]
+    except ValueError:
+        raise MessageError(f'name must hold {list(names)}, got {present}') from None
+    if len(present) != len(names):
+        raise MessageError(f'name must hold exactly {list(names)}, got {present}')
+    return order
+
+
+def _field(msg, field, order):
+    """Return the values of one JointState array in the expected order, checked finite."""
+    values = getattr(msg, field)
+    if len(values) != len(order):
+        raise MessageError(f'{field} must have {len(order)} values, got {len(values)}')
+    picked = [values[i] for i in order]
+    for name_index, value in zip(order, picked):
+        if not math.isfinite(value):
+            raise MessageError(f'{field}[{name_index}] is not finite ({value})')
+    return picked
+
+
+def _finite(values, what):
+    """Return values as floats, refusing non-finite ones (nothing non-finite is published)."""
+    out = [float(v) for v in values]
+    for name, value in zip(what, out):
+        if not math.isfinite(value):
+            raise MessageError(f'refusing to publish non-finite {name} ({value})')
+    return out
+
+
+def _joint_state(stamp_ns, names, position=(), velocity=(), effort=()):
+    return JointState(
+        header=Header(stamp=stamp_from_ns(stamp_ns)), name=list(names),
+        position=position, velocity=velocity, effort=effort)
+
+
+def actuator_reading_from_msg(msg):
+    """Read actuators/state: rho (m), rho_dot (m/s), measured force (N) per actuator."""
+    order = _order(msg, ACTUATOR_NAMES)
+    rho = _field(msg, 'position', order)
+    rho_dot = _field(msg, 'velocity', order)
+    force = _field(msg, 'effort', order)
+    return ActuatorReading(rho[0], rho[1], rho_dot[0], rho_dot[1], force[0], force[1])
+
+
+def actuator_reading_to_msg(reading, stamp_ns):
+    """Build actuators/state from an ActuatorReading."""
+    rho = _finite((reading.rho_1, reading.rho_2), ('rho_1', 'rho_2'))
+    rho_dot = _finite((reading.rho_1_dot, reading.rho_2_dot), ('rho_1_dot', 'rho_2_dot'))
+    force = _finite((reading.force_1, reading.force_2), ('force_1', 'force_2'))
+    return _joint_state(stamp_ns, ACTUATOR_NAMES, rho, rho_dot, force)
+
+
+def joint_reading_from_msg(msg):
+    """Read joint/state (or joint/true_state): gamma (rad), velocity (rad/s), torque (N m)."""
+    order = _order(msg, (JOINT_NAME,))
+    gamma, = _field(msg, 'position', order)
+    gamma_dot, = _field(msg, 'velocity', order)
+    torque, = _field(msg, 'effort', order) if len(msg.effort) else (0.0,)
+    return JointReading(gamma, gamma_dot, torque)
+
+
+def joint_reading_to_msg(reading, stamp_ns):
+    """Build joint/state from a JointReading."""
+    gamma, gamma_dot, torque = _finite(
+        (reading.gamma, reading.gamma_dot, reading.torque), ('gamma', 'gamma_dot', 'torque'))
+    return _joint_state(stamp_ns, (JOINT_NAME,), [gamma], [gamma_dot], [torque])
+
+
+def effort_from_msg(msg):
+    """Read joint/effort_command: the joint torque tau (N m)."""
+    tau, = _field(msg, 'effort', _order(msg, (JOINT_NAME,)))
+    return tau
+
+
+def effort_to_msg(tau, stamp_ns):
+    """Build joint/effort_command for torque tau (N m)."""
+    return _joint_state(stamp_ns, (JOINT_NAME,), effort=_finite((tau,), ('tau',)))
+
+
+def force_command_from_msg(msg):
+    """Read actuators/force_command: f_1, f_2 (N)."""
+    force = _field(msg, 'effort', _order(msg, ACTUATOR_NAMES))
+    return ForceCommand(force[0], force[1])
+
+
+def force_command_to_msg(command, stamp_ns):
+    """Build actuators/force_command from a ForceCommand."""
+    force = _finite((command.force_1, command.force_2), ('force_1', 'force_2'))
+    return _joint_state(stamp_ns, ACTUATOR_NAMES, effort=force)
