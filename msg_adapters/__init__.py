@@ -9,9 +9,17 @@ can never publish NaN or infinity.
 from msg_adapters.diagnostics import diagnostic_array, diagnostic_status
 from msg_adapters.errors import MessageError
 from msg_adapters.joint_state import (
-    ACTUATOR_NAMES, actuator_reading_from_msg, actuator_reading_to_msg, effort_from_msg,
-    effort_to_msg, force_command_from_msg, force_command_to_msg, JOINT_NAME,
-    joint_reading_from_msg, joint_reading_to_msg)
+    ACTUATOR_NAMES,
+    actuator_reading_from_msg,
+    actuator_reading_to_msg,
+    effort_from_msg,
+    effort_to_msg,
+    force_command_from_msg,
+    force_command_to_msg,
+    JOINT_NAME,
+    joint_reading_from_msg,
+    joint_reading_to_msg,
+)
 from msg_adapters.time import stamp_from_ns, stamp_to_ns
 from msg_adapters.trajectory import reference_from_msg, reference_to_msg
 

@@ -25,15 +25,16 @@ def _order(msg, names):
     return order
 
 
-def _field(msg, field, order):
+def _field(msg, field, order, finite=True):
     """Return the values of one JointState array in the expected order, checked finite."""
     values = getattr(msg, field)
     if len(values) != len(order):
         raise MessageError(f'{field} must have {len(order)} values, got {len(values)}')
     picked = [values[i] for i in order]
-    for name_index, value in zip(order, picked):
-        if not math.isfinite(value):
-            raise MessageError(f'{field}[{name_index}] is not finite ({value})')
+    if finite:
+        for name_index, value in zip(order, picked):
+            if not math.isfinite(value):
+                raise MessageError(f'{field}[{name_index}] is not finite ({value})')
     return picked
 
 
@@ -53,17 +54,28 @@ def _joint_state(stamp_ns, names, position=(), velocity=(), effort=()):
 
 
 def actuator_reading_from_msg(msg):
-    """Read actuators/state: rho (m), rho_dot (m/s), measured force (N) per actuator."""
+    """
+    Read actuators/state: rho (m), rho_dot (m/s), measured force (N) per actuator.
+
+    A non-finite length is passed on, not refused: it is a sensor dropout, which the fusion's
+    fault detection handles by using the other sensor.  Rates and forces must be finite.
+    """
     order = _order(msg, ACTUATOR_NAMES)
-    rho = _field(msg, 'position', order)
+    rho = _field(msg, 'position', order, finite=False)
     rho_dot = _field(msg, 'velocity', order)
     force = _field(msg, 'effort', order)
     return ActuatorReading(rho[0], rho[1], rho_dot[0], rho_dot[1], force[0], force[1])
 
 
-def actuator_reading_to_msg(reading, stamp_ns):
-    """Build actuators/state from an ActuatorReading."""
-    rho = _finite((reading.rho_1, reading.rho_2), ('rho_1', 'rho_2'))
+def actuator_reading_to_msg(reading, stamp_ns, dropout=False):
+    """
+    Build actuators/state from an ActuatorReading.
+
+    Only with ``dropout`` (a sensor dropout injected on purpose in the simulated plant) may a
+    length be non-finite, the way a failed sensor reads.
+    """
+    rho = [float(reading.rho_1), float(reading.rho_2)] if dropout else _finite(
+        (reading.rho_1, reading.rho_2), ('rho_1', 'rho_2'))
     rho_dot = _finite((reading.rho_1_dot, reading.rho_2_dot), ('rho_1_dot', 'rho_2_dot'))
     force = _finite((reading.force_1, reading.force_2), ('force_1', 'force_2'))
     return _joint_state(stamp_ns, ACTUATOR_NAMES, rho, rho_dot, force)

@@ -39,8 +39,9 @@ sources=$(find setup.py setup.cfg package.xml resource config dualjoint_ros msg_
 built=$(cat $sources | sha256sum | cut -d' ' -f1)
 if [ "$(cat install/.dualjoint_sources.sha256 2>/dev/null)" != "$built" ]; then
   echo '[bootstrap] building dualjoint_ros with colcon' >&2
+  mkdir -p log
   colcon --log-level warning build --base-paths . --event-handlers console_direct- \
-    > log/colcon_build.out 2>&1 || { mkdir -p log; cat log/colcon_build.out >&2; return 1; }
+    > log/colcon_build.out 2>&1 || { cat log/colcon_build.out >&2; return 1; }
   echo "$built" > install/.dualjoint_sources.sha256
 fi
 set +u

@@ -1,0 +1,475 @@
+"""
+Joint position controllers (eqs. 11-22): design transfer functions and per-sample control laws.
+
+Design side (python-control): the plant G(s) = 1 / (I s^2) (eq. 11), the PD baseline, the robust
+servomechanism PID (eq. 17), the H-infinity lead (eqs. 20-22), a first-order actuator lag and
+``loop_margins`` for the classical and H-infinity robustness figures.
+
+Run-time side (plain scalar Python): ``JointController`` holds the active law, turns one sample of
+reference and measurement into a saturated torque, and can be reconfigured live without bumps.
+"""
+
+from dataclasses import dataclass
+import math
+
+import control
+import numpy as np
+
+__all__ = [
+    'CONTROLLER_TYPES',
+    'ControlOutput',
+    'ControllerConfigError',
+    'DEFAULT_OMEGA_A',
+    'DEFAULT_PD_POLE',
+    'DEFAULT_PID_POLE',
+    'JointController',
+    'LEAD_STATE_TORQUE_MULTIPLE',
+    'actuator_lag',
+    'hinf_lead_design',
+    'hinf_lead_parameters',
+    'hinf_optimal_sensitivity',
+    'hinf_weight',
+    'loop_margins',
+    'pd_design',
+    'pd_gains',
+    'pid_design',
+    'pid_gains',
+    'plant_model',
+]
+
+CONTROLLER_TYPES = ('pd', 'pid', 'hinf')
+
+# PID poles at -5 rad/s (triple): with a 50 Hz first-order actuator lag the loop has gain
+# margin -18.9 dB and phase margin 68.4 deg, the paper's "about -18 dB, 70 deg" (physics.md);
+# gain crossover 15.3 rad/s.
+DEFAULT_PID_POLE = 5.0
+# PD double pole **[estimate]**: the paper gives no PD gains.  At p = 7.5 rad/s the PD loop
+# crosses over at 2.058 p = 15.4 rad/s, the same bandwidth as the PID (15.3) and the lead (15.0),
+# so Figure 4 compares the three designs at a common crossover.
+DEFAULT_PD_POLE = 7.5
+# H-infinity design frequency omega_a (rad/s) **[paper]**.
+DEFAULT_OMEGA_A = 15.0
+
+# The lead's filter-state term may contribute at most this multiple of torque_limit.  At a
+# steady error that just saturates the lead's DC gain the state term is 8 torque_limit (the
+# lead's high- to low-frequency gain ratio is 9), so with 9 the clamp acts only after errors
+# 1.125 times larger than that; in the tracking range it is inactive.
+LEAD_STATE_TORQUE_MULTIPLE = 9.0
+
+# Coefficients are recomputed when dt differs from the design sample period by more than this.
+_DT_REL_TOLERANCE = 0.01
+
+
+class ControllerConfigError(ValueError):
+    """A controller setting or design parameter is outside its allowed values."""
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """One controller sample: saturated torque (N m), error gamma_des - gamma (rad), saturated."""
+
+    torque: float
+    error: float
+    saturated: bool
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation helpers
+
+
+def _positive(name, value, unit=''):
+    """Return value as float if it is a finite number > 0, else raise ControllerConfigError."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ControllerConfigError(f'{name} must be a number > 0{unit}, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ControllerConfigError(f'{name} must be finite and > 0{unit}, got {value!r}')
+    return value
+
+
+def _controller_type(value):
+    """Return value if it is one of CONTROLLER_TYPES, else raise ControllerConfigError."""
+    if value not in CONTROLLER_TYPES:
+        raise ControllerConfigError(
+            f'controller_type must be one of {CONTROLLER_TYPES}, got {value!r}')
+    return value
+
+
+def _flag(value):
+    """Return value if it is a bool, else raise ControllerConfigError."""
+    if not isinstance(value, bool):
+        raise ControllerConfigError(
+            f'acceleration_feedforward must be True or False, got {value!r}')
+    return value
+
+
+_SETTINGS = {
+    'controller_type': _controller_type,
+    'inertia_estimate': lambda v: _positive('inertia_estimate', v, ' kg m^2'),
+    'pd_pole': lambda v: _positive('pd_pole', v, ' rad/s'),
+    'pid_pole': lambda v: _positive('pid_pole', v, ' rad/s'),
+    'omega_a': lambda v: _positive('omega_a', v, ' rad/s'),
+    'acceleration_feedforward': _flag,
+    'torque_limit': lambda v: _positive('torque_limit', v, ' N m'),
+    'sample_period': lambda v: _positive('sample_period', v, ' s'),
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# Design functions (python-control)
+
+
+def plant_model(inertia):
+    """Return the joint plant G(s) = 1 / (I s^2) from torque to angle (eq. 11)."""
+    inertia = _positive('inertia', inertia, ' kg m^2')
+    return control.tf([1.0], [inertia, 0.0, 0.0])
+
+
+def pd_gains(pole):
+    """
+    Return (K_p, K_d) = (p^2, 2 p): the PD gains that put a double closed-loop pole at -p.
+
+    **[estimate]**: the paper's PD baseline has no published gains (physics.md).
+    """
+    pole = _positive('pd_pole', pole, ' rad/s')
+    return pole * pole, 2.0 * pole
+
+
+def pid_gains(pole):
+    """
+    Return (K_p, K_d, K_i) = (3 p^2, 3 p, p^3) of eq. (17) for three closed-loop poles at -p.
+
+    Robust servomechanism pole placement: with I = I_hat the characteristic polynomial
+    s^3 + K_d s^2 + K_p s + K_i equals (s + p)^3.
+    """
+    pole = _positive('pid_pole', pole, ' rad/s')
+    return 3.0 * pole * pole, 3.0 * pole, pole ** 3
+
+
+def pd_design(inertia_estimate, pole=DEFAULT_PD_POLE):
+    """Return the PD baseline C(s) = I_hat (2 p s + p^2), double pole at -p **[estimate]**."""
+    inertia_estimate = _positive('inertia_estimate', inertia_estimate, ' kg m^2')
+    k_p, k_d = pd_gains(pole)
+    return control.tf([inertia_estimate * k_d, inertia_estimate * k_p], [1.0])
+
+
+def pid_design(inertia_estimate, pole=DEFAULT_PID_POLE):
+    """Return the PID of eq. (17), C(s) = I_hat (K_d s + K_p + K_i / s), triple pole at -p."""
+    inertia_estimate = _positive('inertia_estimate', inertia_estimate, ' kg m^2')
+    k_p, k_d, k_i = pid_gains(pole)
+    return control.tf(
+        [inertia_estimate * k_d, inertia_estimate * k_p, inertia_estimate * k_i], [1.0, 0.0])
+
+
+def hinf_weight(omega_a=DEFAULT_OMEGA_A):
+    """Return the weight W(s) = (s/omega_a + 1)^3 / (s^2 (s/b + 1)), b = 3 omega_a (eq. 20)."""
+    omega_a = _positive('omega_a', omega_a, ' rad/s')
+    b = 3.0 * omega_a
+    numerator = np.polynomial.polynomial.polypow([1.0, 1.0 / omega_a], 3)[::-1]
+    return control.tf(numerator, [1.0 / b, 1.0, 0.0, 0.0])
+
+
+def hinf_optimal_sensitivity(omega_a=DEFAULT_OMEGA_A):
+    """Return S(s) = k s^2 (s/b + 1) / (s/omega_a + 1)^3, b = 3 omega_a, k = 3/omega_a^2 (21)."""
+    omega_a = _positive('omega_a', omega_a, ' rad/s')
+    b = 3.0 * omega_a
+    k = 3.0 / omega_a ** 2
+    denominator = np.polynomial.polynomial.polypow([1.0, 1.0 / omega_a], 3)[::-1]
+    return control.tf([k / b, k, 0.0, 0.0], denominator)
+
+
+def hinf_lead_parameters(inertia_estimate, omega_a=DEFAULT_OMEGA_A):
+    """
+    Return (g_hf, g_w, a): eq. (22) written as C(s) = g_hf - g_w a / (s + a).
+
+    g_hf = 3 I_hat omega_a^2 is the high-frequency gain, g_w = (8/3) I_hat omega_a^2 weights the
+    unit-DC-gain low-pass a / (s + a) of the error, a = 3 omega_a (= b).  DC gain g_hf - g_w =
+    I_hat omega_a^2 / 3.
+    """
+    inertia_estimate = _positive('inertia_estimate', inertia_estimate, ' kg m^2')
+    omega_a = _positive('omega_a', omega_a, ' rad/s')
+    scale = inertia_estimate * omega_a * omega_a
+    return 3.0 * scale, 8.0 * scale / 3.0, 3.0 * omega_a
+
+
+def hinf_lead_design(inertia_estimate, omega_a=DEFAULT_OMEGA_A):
+    """Return the lead C(s) = I_hat w^2 (3 s/w + 1) / (3 (s/(3 w) + 1)), w = omega_a (eq. 22)."""
+    inertia_estimate = _positive('inertia_estimate', inertia_estimate, ' kg m^2')
+    omega_a = _positive('omega_a', omega_a, ' rad/s')
+    gain = inertia_estimate * omega_a * omega_a / 3.0
+    return control.tf([gain * 3.0 / omega_a, gain], [1.0 / (3.0 * omega_a), 1.0])
+
+
+def actuator_lag(bandwidth_hz=50.0):
+    """Return the first-order actuator force lag 1 / (s / (2 pi f) + 1) **[estimate]**."""
+    bandwidth_hz = _positive('bandwidth_hz', bandwidth_hz, ' Hz')
+    return control.tf([1.0], [1.0 / (2.0 * math.pi * bandwidth_hz), 1.0])
+
+
+def _frequency_response(system, omega):
+    """Return the complex frequency response of a SISO transfer function on the grid omega."""
+    return np.asarray(system(1j * omega, warn_infinite=False), dtype=complex).reshape(-1)
+
+
+def loop_margins(controller_tf, plant_tf, lag_tf=None, weight_tf=None, omega=None):
+    """
+    Return the robustness figures of the loop L = C G (lag) as a dict of plain floats.
+
+    Keys: ``gain_margin_db`` (20 log10 of python-control's ratio, negative when the loop goes
+    unstable as the gain *decreases*, the paper's -18 dB convention; ``inf`` with no phase
+    crossover), ``gain_margin_ratio``, ``phase_crossover_rad_s`` (None with no phase crossover),
+    ``phase_margin_deg``, ``crossover_rad_s`` (gain crossover, None if |L| never crosses 1),
+    ``peak_sensitivity`` (max |S| on the grid; 1 / peak is the distance of L(jw) to -1) and its
+    ``peak_sensitivity_rad_s`` (the grid's end when |S| rises monotonically to 1),
+    ``weighted_sensitivity_norm`` (max |S W| on the grid,
+    None without ``weight_tf``) and ``stable`` (all closed-loop poles in the open left half-plane).
+    The default grid is 16001 log-spaced points over 1e-3..1e5 rad/s.
+    """
+    loop = controller_tf * plant_tf
+    if lag_tf is not None:
+        loop = loop * lag_tf
+    gm, pm, _, wpc, wgc, _ = control.stability_margins(loop, method='poly')
+    gm, pm, wpc, wgc = (float(x) for x in (gm, pm, wpc, wgc))
+    if omega is None:
+        omega = np.logspace(-3.0, 5.0, 16001)
+    omega = np.asarray(omega, dtype=float)
+    loop_response = _frequency_response(controller_tf, omega) * _frequency_response(
+        plant_tf, omega)
+    if lag_tf is not None:
+        loop_response = loop_response * _frequency_response(lag_tf, omega)
+    sensitivity = np.abs(1.0 / (1.0 + loop_response))
+    peak_index = int(np.argmax(sensitivity))
+    weighted = None
+    if weight_tf is not None:
+        weighted = float(np.max(sensitivity * np.abs(_frequency_response(weight_tf, omega))))
+    closed_loop_poles = control.feedback(loop, 1).poles()
+    has_phase_crossover = math.isfinite(gm) and math.isfinite(wpc)
+    return {
+        'gain_margin_db': 20.0 * math.log10(gm) if has_phase_crossover else math.inf,
+        'gain_margin_ratio': gm if has_phase_crossover else math.inf,
+        'phase_crossover_rad_s': wpc if has_phase_crossover else None,
+        'phase_margin_deg': pm if math.isfinite(pm) else math.inf,
+        'crossover_rad_s': wgc if math.isfinite(wgc) else None,
+        'peak_sensitivity': float(sensitivity[peak_index]),
+        'peak_sensitivity_rad_s': float(omega[peak_index]),
+        'weighted_sensitivity_norm': weighted,
+        'stable': bool(np.all(np.real(closed_loop_poles) < 0.0)),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Per-sample controller (plain scalar Python)
+
+
+def _tustin_low_pass(a, dt):
+    """
+    Return (alpha, beta) of the Tustin discretisation of a / (s + a) at period dt.
+
+    w_k = alpha w_{k-1} + beta (e_k + e_{k-1}); alpha + 2 beta = 1 keeps the unit DC gain.
+    """
+    two_over_dt = 2.0 / dt
+    denominator = two_over_dt + a
+    return (two_over_dt - a) / denominator, a / denominator
+
+
+class JointController:
+    """
+    Joint position controller with the paper's three laws, torque saturation and bumpless changes.
+
+    PD and PID (eq. 17): tau = I_hat [ff gamma_ddot_des + K_p e + K_d e_dot] + integral with
+    e = gamma_des - gamma and e_dot = gamma_dot_des - gamma_dot.  The paper prints gamma_dot_des
+    in the feedforward term of eq. (17); the desired *acceleration* gamma_ddot_des is meant (it is
+    the term that cancels I gamma_ddot in eq. 13), and that is what is used here.  The integral is
+    stored already weighted, integral = int I_hat K_i e dt, so a live change of I_hat or K_i does
+    not move the torque.  Anti-windup: conditional integration (the integral is frozen while the
+    torque is saturated and the error would drive it further into saturation); the integral is
+    also kept within +/- torque_limit.
+
+    H-infinity lead (eq. 22): tau = ff I_hat gamma_ddot_des + C(z) e, ff = 1 with
+    acceleration_feedforward (as in the paper's experiments), else 0.  C(s) is discretised with
+    Tustin (bilinear) at the sample period: the bilinear map keeps the stable lead pole stable for
+    any dt, and at 500 Hz it reproduces the lead's frequency response from crossover (15 rad/s)
+    to its pole (45 rad/s) within 0.02 deg and 0.04 %, where zero-order-hold and forward-Euler
+    versions are off by about 0.7 deg at crossover (ZOH also by 3.7 % in gain).  The coefficients
+    of the first-order section are computed in closed form (equal to python-control's
+    ``sample_system(method='bilinear')``, which the tests check) when configured, so no numpy
+    runs per sample; a sample whose dt differs from sample_period by more than 1 % uses
+    coefficients recomputed for that dt (one cached entry).  The state is the low-passed error
+    w = a / (s + a) e (rad), clamped so that its torque term g_w |w| stays within
+    LEAD_STATE_TORQUE_MULTIPLE * torque_limit: it is inactive unless the error has exceeded
+    1.125 times the error that saturates the lead's DC response, and it stops a long saturated
+    transient from leaving a large stale state.
+
+    Switching laws (``configure(controller_type=...)``) is bumpless with respect to what the
+    new law asks: to 'pid' the integral is set so that the new output equals the last output
+    (integral clamped to +/- torque_limit); to 'hinf' the lead's state is set to its steady
+    state for the last error (as if that error had been held constant), so the first torque is
+    the lead's DC response plus its reaction to the change of error since the last sample; 'pd'
+    has no state.  ``reset()`` clears the integral, the lead state and the last output.
+    """
+
+    def __init__(self, controller_type='pid', inertia_estimate=0.71, pd_pole=DEFAULT_PD_POLE,
+                 pid_pole=DEFAULT_PID_POLE, omega_a=DEFAULT_OMEGA_A,
+                 acceleration_feedforward=True, torque_limit=40.0, sample_period=0.002):
+        """Validate the settings (ControllerConfigError names any bad one) and reset the state."""
+        given = {
+            'controller_type': controller_type,
+            'inertia_estimate': inertia_estimate,
+            'pd_pole': pd_pole,
+            'pid_pole': pid_pole,
+            'omega_a': omega_a,
+            'acceleration_feedforward': acceleration_feedforward,
+            'torque_limit': torque_limit,
+            'sample_period': sample_period,
+        }
+        self._settings = {name: _SETTINGS[name](value) for name, value in given.items()}
+        self._apply_settings()
+        self.reset()
+
+    # -- configuration ------------------------------------------------------------------------
+
+    @property
+    def settings(self):
+        """Return a copy of the current settings (the constructor's keyword arguments)."""
+        return dict(self._settings)
+
+    @property
+    def controller_type(self):
+        """Return the active law: 'pd', 'pid' or 'hinf'."""
+        return self._settings['controller_type']
+
+    @property
+    def integral(self):
+        """Return the PID integral term int I_hat K_i e dt (N m)."""
+        return self._integral
+
+    @property
+    def last_output(self):
+        """Return the last ControlOutput (zero torque after construction or reset)."""
+        return self._last_output
+
+    def configure(self, **changes):
+        """
+        Change settings live; on any invalid setting raise ControllerConfigError, change nothing.
+
+        A change of controller_type is bumpless as described in the class docstring.
+        """
+        for name in changes:
+            if name not in _SETTINGS:
+                raise ControllerConfigError(
+                    f'unknown controller setting {name!r}; allowed: {", ".join(_SETTINGS)}')
+        validated = {name: _SETTINGS[name](value) for name, value in changes.items()}
+        previous_type = self._settings['controller_type']
+        self._settings.update(validated)
+        self._apply_settings()
+        new_type = self._settings['controller_type']
+        if new_type != previous_type:
+            self._switch_to(new_type)
+        self._integral = _clamp(self._integral, self._torque_limit)
+        self._lead_w = _clamp(self._lead_w, self._lead_w_limit)
+
+    def reset(self):
+        """Clear the integral, the lead state and the last output (watchdog recovery)."""
+        self._integral = 0.0
+        self._lead_w = 0.0
+        self._lead_e = 0.0
+        self._last_error = 0.0
+        self._last_error_dot = 0.0
+        self._last_acceleration = 0.0
+        self._last_output = ControlOutput(0.0, 0.0, False)
+
+    def _apply_settings(self):
+        """Derive gains and discrete coefficients from the (already validated) settings."""
+        s = self._settings
+        self._inertia = s['inertia_estimate']
+        self._torque_limit = s['torque_limit']
+        self._feedforward = 1.0 if s['acceleration_feedforward'] else 0.0
+        self._pd_kp, self._pd_kd = pd_gains(s['pd_pole'])
+        self._pid_kp, self._pid_kd, self._pid_ki = pid_gains(s['pid_pole'])
+        self._lead_g_hf, self._lead_g_w, self._lead_a = hinf_lead_parameters(
+            s['inertia_estimate'], s['omega_a'])
+        self._lead_w_limit = LEAD_STATE_TORQUE_MULTIPLE * self._torque_limit / self._lead_g_w
+        self._design_dt = s['sample_period']
+        self._design_alpha, self._design_beta = _tustin_low_pass(self._lead_a, self._design_dt)
+        self._cached_dt = None
+        self._cached_alpha = self._cached_beta = 0.0
+
+    def _feedback_pd(self, kp, kd, error, error_dot, acceleration):
+        """Return I_hat [ff gamma_ddot_des + K_p e + K_d e_dot] (N m)."""
+        return self._inertia * (
+            self._feedforward * acceleration + kp * error + kd * error_dot)
+
+    def _switch_to(self, new_type):
+        """Initialise the new law's state from the last sample (bumpless transfer)."""
+        error = self._last_error
+        if new_type == 'pid':
+            pd_part = self._feedback_pd(self._pid_kp, self._pid_kd, error, self._last_error_dot,
+                                        self._last_acceleration)
+            self._integral = self._last_output.torque - pd_part
+        else:
+            self._integral = 0.0
+        if new_type == 'hinf':
+            self._lead_w = error
+            self._lead_e = error
+
+    def lead_coefficients(self, dt):
+        """Return (alpha, beta) of the Tustin low-pass used at this dt (design or cached)."""
+        design_dt = self._design_dt
+        if abs(dt - design_dt) <= _DT_REL_TOLERANCE * design_dt:
+            return self._design_alpha, self._design_beta
+        cached = self._cached_dt
+        if cached is None or abs(dt - cached) > _DT_REL_TOLERANCE * cached:
+            self._cached_alpha, self._cached_beta = _tustin_low_pass(self._lead_a, dt)
+            self._cached_dt = dt
+        return self._cached_alpha, self._cached_beta
+
+    # -- per-sample law -----------------------------------------------------------------------
+
+    def step(self, gamma_des, gamma_dot_des, gamma_ddot_des, gamma, gamma_dot, dt):
+        """
+        Return the saturated joint torque for one sample (eq. 17 or eq. 22).
+
+        dt == 0, dt < 0 or any non-finite input returns the last output and leaves the state
+        untouched, so the controller never emits NaN.
+        """
+        if not (math.isfinite(dt) and math.isfinite(gamma_des) and math.isfinite(gamma_dot_des)
+                and math.isfinite(gamma_ddot_des) and math.isfinite(gamma)
+                and math.isfinite(gamma_dot)) or dt <= 0.0:
+            return self._last_output
+        error = float(gamma_des) - float(gamma)
+        error_dot = float(gamma_dot_des) - float(gamma_dot)
+        acceleration = float(gamma_ddot_des)
+        dt = float(dt)
+        limit = self._torque_limit
+        kind = self._settings['controller_type']
+        integral = self._integral
+        lead_w = self._lead_w
+        if kind == 'hinf':
+            alpha, beta = self.lead_coefficients(dt)
+            lead_w = _clamp(alpha * lead_w + beta * (error + self._lead_e), self._lead_w_limit)
+            torque = (self._inertia * self._feedforward * acceleration
+                      + self._lead_g_hf * error - self._lead_g_w * lead_w)
+        elif kind == 'pid':
+            torque = self._feedback_pd(self._pid_kp, self._pid_kd, error, error_dot,
+                                       acceleration) + integral
+        else:
+            torque = self._feedback_pd(self._pd_kp, self._pd_kd, error, error_dot, acceleration)
+        saturated = abs(torque) > limit
+        if kind == 'pid' and not (saturated and error * torque > 0.0):
+            integral = _clamp(integral + self._inertia * self._pid_ki * error * dt, limit)
+        if not (math.isfinite(torque) and math.isfinite(integral) and math.isfinite(lead_w)
+                and math.isfinite(error) and math.isfinite(error_dot)):
+            return self._last_output
+        self._integral = integral
+        self._lead_w = lead_w
+        self._lead_e = error
+        self._last_error = error
+        self._last_error_dot = error_dot
+        self._last_acceleration = acceleration
+        self._last_output = ControlOutput(_clamp(torque, limit), error, saturated)
+        return self._last_output
+
+
+def _clamp(value, limit):
+    """Return value limited to [-limit, limit]."""
+    return -limit if value < -limit else (limit if value > limit else value)

@@ -1,0 +1,367 @@
+"""
+Closed-loop force dynamics of one hydraulic actuator, for the simulated plant.
+
+The paper treats each force-controlled actuator as a voltage-to-force transducer whose
+closed-loop bandwidth falls from about 100 Hz at 20 N to about 50 Hz at 510 N (section 2).
+Two models reproduce that, both **[estimate]** (physics.md, "Hydraulic actuator force loop"):
+
+- ``ValveChamberForceLoop``: a Merritt-type servo-valve and load-pressure model with an inner
+  proportional force loop (the physical default);
+- ``RateLimitedForceLoop``: a first-order lag, a force-rate limit and a clamp (cheaper).
+
+Both share ``step(force_command, piston_velocity, dt) -> force``, ``reset()`` and ``force``.
+Sign convention: a positive force extends the actuator and a positive piston velocity is
+rho_dot_i, so that the joint torque is tau = J^T f (eq. 6).
+
+``measure_bandwidth`` finds the -3 dB frequency of a loop with the piston blocked; it is a
+design and test helper, not a per-sample path.
+"""
+
+import math
+
+__all__ = [
+    'FORCE_MODELS',
+    'HydraulicsError',
+    'RateLimitedForceLoop',
+    'ValveChamberForceLoop',
+    'make_force_loop',
+    'measure_bandwidth',
+    'measure_gain',
+]
+
+FORCE_MODELS = ('valve_chamber', 'rate_limited')
+
+_HALF_POWER = 1.0 / math.sqrt(2.0)
+
+
+class HydraulicsError(ValueError):
+    """A force-loop parameter or input violates its constraint."""
+
+
+def _number(name, value):
+    """Return value as a float after checking it is a finite real number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise HydraulicsError(f'{name} must be a number, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise HydraulicsError(f'{name} must be finite, got {value!r}')
+    return value
+
+
+def _positive(name, value):
+    """Return value as a float after checking it is finite and > 0."""
+    value = _number(name, value)
+    if value <= 0.0:
+        raise HydraulicsError(f'{name} must be > 0, got {value!r}')
+    return value
+
+
+def _count(name, value, minimum):
+    """Check that value is an integer >= minimum."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise HydraulicsError(f'{name} must be an integer >= {minimum}, got {value!r}')
+
+
+def _check_step_inputs(force_command, piston_velocity, dt):
+    """Validate the arguments of a step() call and return them as floats."""
+    force_command = _number('force_command', force_command)
+    piston_velocity = _number('piston_velocity', piston_velocity)
+    dt = _number('dt', dt)
+    if dt < 0.0:
+        raise HydraulicsError(f'dt must be >= 0 s, got {dt!r}')
+    return force_command, piston_velocity, dt
+
+
+class ValveChamberForceLoop:
+    """
+    Merritt-type force loop of one actuator (physical model, **[estimate]**).
+
+    Equations (physics.md; Merritt 1967, Jelali and Kroll 2003):
+
+    - spool: tau_v x_v' = sat(u) - x_v, tau_v = 1 / (2 pi 250 Hz), u normalised to [-1, 1];
+    - valve flow: Q_L = Q_max x_v sqrt((P_s - sgn(x_v) P_L) / P_s), argument guarded >= 0;
+    - load pressure: (V_t / (4 beta_e)) P_L' = Q_L - C_tp P_L - A x_p';
+    - inner force loop: u = K_p (F_desired - F), F = A P_L.
+
+    All values are **[estimate]**s and constructor parameters: beta_e = 0.2 GPa,
+    V_t = 1e-4 m^3, A = 2e-4 m^2, P_s = 4 MPa (stall force 800 N), Q_max = 6.1e-5 m^3/s,
+    K_p = 4.8e-3 1/N.  The leakage C_tp = 1e-13 m^3/(s Pa) **[estimate]** is small: it moves
+    the hydraulic pole to -0.8 rad/s and leaves a static force error of about 0.2 % of F.
+
+    Force saturation at +/- force_limit (default 510 N): the command is clamped, and an ideal
+    relief valve clamps |P_L| <= min(P_s, force_limit / A), so |F| never exceeds the limit.
+
+    Integration: Heun's method (explicit RK2) on (x_v, P_L), with the command and the piston
+    velocity held over the call and internal substeps of at most ``max_substep``
+    (default 5e-5 s, i.e. 12.7 substeps per spool time constant; the closed loop's poles near
+    860 rad/s give h |s| < 0.05).  With the piston moving, the loop leaves a force error of
+    about A x_p' / (Q_max K_p) = 683 N per m/s: the closed force loop has a finite impedance.
+    """
+
+    def __init__(self, bulk_modulus=2.0e8, total_volume=1.0e-4, piston_area=2.0e-4,
+                 supply_pressure=4.0e6, max_flow=6.1e-5, force_gain=4.8e-3, leakage=1.0e-13,
+                 spool_bandwidth_hz=250.0, force_limit=510.0, max_substep=5.0e-5):
+        """Validate the parameters (SI units) and start from rest: x_v = 0, P_L = 0."""
+        self.bulk_modulus = _positive('bulk_modulus', bulk_modulus)
+        self.total_volume = _positive('total_volume', total_volume)
+        self.piston_area = _positive('piston_area', piston_area)
+        self.supply_pressure = _positive('supply_pressure', supply_pressure)
+        self.max_flow = _positive('max_flow', max_flow)
+        self.force_gain = _positive('force_gain', force_gain)
+        self.leakage = _number('leakage', leakage)
+        if self.leakage < 0.0:
+            raise HydraulicsError(f'leakage must be >= 0 m^3/(s Pa), got {leakage!r}')
+        self.spool_bandwidth_hz = _positive('spool_bandwidth_hz', spool_bandwidth_hz)
+        self.force_limit = _positive('force_limit', force_limit)
+        self.max_substep = _positive('max_substep', max_substep)
+        self.spool_time_constant = 1.0 / (2.0 * math.pi * self.spool_bandwidth_hz)
+        if self.max_substep > self.spool_time_constant:
+            raise HydraulicsError(
+                f'max_substep must be <= the spool time constant '
+                f'{self.spool_time_constant:.3g} s for a stable integration, '
+                f'got {max_substep!r}')
+        self._capacitance_gain = 4.0 * self.bulk_modulus / self.total_volume
+        self._pressure_limit = min(self.supply_pressure, self.force_limit / self.piston_area)
+        self._spool = 0.0
+        self._pressure = 0.0
+
+    @property
+    def force(self):
+        """Return the piston force F = A P_L (N)."""
+        return self.piston_area * self._pressure
+
+    @property
+    def spool_position(self):
+        """Return the normalised spool position x_v in [-1, 1]."""
+        return self._spool
+
+    @property
+    def load_pressure(self):
+        """Return the load pressure P_L (Pa)."""
+        return self._pressure
+
+    @property
+    def stall_force(self):
+        """Return P_s A (N), the force at which the valve flow vanishes."""
+        return self.supply_pressure * self.piston_area
+
+    def max_force_rate(self, force=0.0):
+        """Return the blocked-piston force-rate limit (4 beta_e A / V_t) Q_max sqrt(1-|F|/F_s)."""
+        force = _number('force', force)
+        ratio = max(1.0 - abs(force) / self.stall_force, 0.0)
+        return self._capacitance_gain * self.piston_area * self.max_flow * math.sqrt(ratio)
+
+    def reset(self):
+        """Return to rest: spool centred, zero load pressure."""
+        self._spool = 0.0
+        self._pressure = 0.0
+
+    def step(self, force_command, piston_velocity, dt):
+        """
+        Advance by dt s with the command (N) and piston velocity x_p' (m/s) held constant.
+
+        Returns the force (N) at the end of the step; dt = 0 returns the current force.
+        """
+        force_command, piston_velocity, dt = _check_step_inputs(
+            force_command, piston_velocity, dt)
+        if dt == 0.0:
+            return self.force
+        limit = self.force_limit
+        command = limit if force_command > limit else max(force_command, -limit)
+        count = max(int(math.ceil(dt / self.max_substep - 1e-9)), 1)
+        h = dt / count
+        for _ in range(count):
+            self._heun(command, piston_velocity, h)
+        return self.piston_area * self._pressure
+
+    def _rates(self, spool, pressure, command, displacement_flow):
+        """Return (x_v', P_L') for the given state (the model's right-hand side)."""
+        area = self.piston_area
+        u = self.force_gain * (command - area * pressure)
+        if u > 1.0:
+            u = 1.0
+        elif u < -1.0:
+            u = -1.0
+        supply = self.supply_pressure
+        if spool >= 0.0:
+            arg = (supply - pressure) / supply
+        else:
+            arg = (supply + pressure) / supply
+        flow = self.max_flow * spool * math.sqrt(arg) if arg > 0.0 else 0.0
+        spool_rate = (u - spool) / self.spool_time_constant
+        pressure_rate = self._capacitance_gain * (
+            flow - self.leakage * pressure - displacement_flow)
+        return spool_rate, pressure_rate
+
+    def _heun(self, command, piston_velocity, h):
+        """Take one Heun (RK2) substep of length h, then apply the relief-valve clamp."""
+        displacement_flow = self.piston_area * piston_velocity
+        spool, pressure = self._spool, self._pressure
+        ds1, dp1 = self._rates(spool, pressure, command, displacement_flow)
+        ds2, dp2 = self._rates(spool + h * ds1, pressure + h * dp1, command, displacement_flow)
+        spool += 0.5 * h * (ds1 + ds2)
+        pressure += 0.5 * h * (dp1 + dp2)
+        limit = self._pressure_limit
+        if pressure > limit:
+            pressure = limit
+        elif pressure < -limit:
+            pressure = -limit
+        self._spool = spool
+        self._pressure = pressure
+
+
+class RateLimitedForceLoop:
+    """
+    Cheaper force loop **[estimate]**: 100 Hz first-order lag, rate limit R, then a clamp.
+
+    The command is clamped to +/- force_limit, passed through a first-order lag (exact
+    exponential discretisation per substep), then through a force-rate limit R (default
+    9.3e4 N/s) and finally clamped at +/- force_limit (default 510 N).  Bandwidth with the
+    piston blocked (physics.md): 100 Hz up to about 200 N, then about 1.73 R / F_0 rad/s,
+    i.e. 80 Hz at 300 N and 50 Hz at 510 N.  The piston velocity is validated but does not
+    enter: this model is an ideal force source with limited bandwidth and slew rate.
+    """
+
+    def __init__(self, bandwidth_hz=100.0, rate_limit=9.3e4, force_limit=510.0,
+                 max_substep=1.0e-4):
+        """Validate the parameters (Hz, N/s, N, s) and start at zero force."""
+        self.bandwidth_hz = _positive('bandwidth_hz', bandwidth_hz)
+        self.rate_limit = _positive('rate_limit', rate_limit)
+        self.force_limit = _positive('force_limit', force_limit)
+        self.max_substep = _positive('max_substep', max_substep)
+        self.time_constant = 1.0 / (2.0 * math.pi * self.bandwidth_hz)
+        self._lagged = 0.0
+        self._force = 0.0
+        self._alpha_h = -1.0
+        self._alpha = 0.0
+
+    @property
+    def force(self):
+        """Return the output force (N)."""
+        return self._force
+
+    def reset(self):
+        """Return to zero force."""
+        self._lagged = 0.0
+        self._force = 0.0
+
+    def step(self, force_command, piston_velocity, dt):
+        """
+        Advance by dt s with the command (N) held; the piston velocity (m/s) is ignored.
+
+        Returns the force (N) at the end of the step; dt = 0 returns the current force.
+        """
+        force_command, piston_velocity, dt = _check_step_inputs(
+            force_command, piston_velocity, dt)
+        if dt == 0.0:
+            return self._force
+        limit = self.force_limit
+        command = limit if force_command > limit else max(force_command, -limit)
+        count = max(int(math.ceil(dt / self.max_substep - 1e-9)), 1)
+        h = dt / count
+        if h != self._alpha_h:
+            self._alpha_h = h
+            self._alpha = -math.expm1(-h / self.time_constant)
+        alpha = self._alpha
+        max_change = self.rate_limit * h
+        lagged, force = self._lagged, self._force
+        for _ in range(count):
+            lagged += alpha * (command - lagged)
+            change = lagged - force
+            if change > max_change:
+                change = max_change
+            elif change < -max_change:
+                change = -max_change
+            force += change
+            if force > limit:
+                force = limit
+            elif force < -limit:
+                force = -limit
+        self._lagged, self._force = lagged, force
+        return force
+
+
+def make_force_loop(model='valve_chamber', **kwargs):
+    """Build the force loop named ``model`` (one of FORCE_MODELS) with keyword parameters."""
+    if model == 'valve_chamber':
+        return ValveChamberForceLoop(**kwargs)
+    if model == 'rate_limited':
+        return RateLimitedForceLoop(**kwargs)
+    raise HydraulicsError(f'force model must be one of {FORCE_MODELS}, got {model!r}')
+
+
+def measure_gain(loop_factory, amplitude, frequency_hz, dt=1.0e-4, settle_periods=3,
+                 measure_periods=4):
+    """
+    Return |fundamental of F| / amplitude for F_desired = amplitude sin(2 pi f t), piston blocked.
+
+    ``loop_factory()`` must return a fresh loop at rest.  The step is shortened so that a
+    period is an integer number of steps; the command is held over each step at its mid-step
+    value; the fundamental is the projection of the output on sin and cos over
+    ``measure_periods`` whole periods after ``settle_periods`` periods of transient.
+    """
+    import numpy as np  # design helper only: the per-sample models stay numpy-free
+
+    amplitude = _positive('amplitude', amplitude)
+    frequency_hz = _positive('frequency_hz', frequency_hz)
+    dt = _positive('dt', dt)
+    _count('settle_periods', settle_periods, 0)
+    _count('measure_periods', measure_periods, 1)
+    period = 1.0 / frequency_hz
+    per_period = max(int(round(period / dt)), 8)
+    h = period / per_period
+    omega = 2.0 * math.pi * frequency_hz
+    loop = loop_factory()
+    step = loop.step
+    settle = settle_periods * per_period
+    total = settle + measure_periods * per_period
+    output = np.empty(total - settle)
+    for index in range(total):
+        force = step(amplitude * math.sin(omega * (index + 0.5) * h), 0.0, h)
+        if index >= settle:
+            output[index - settle] = force
+    phase = omega * h * np.arange(settle + 1, total + 1)
+    in_phase = 2.0 * np.mean(output * np.sin(phase))
+    quadrature = 2.0 * np.mean(output * np.cos(phase))
+    return math.hypot(in_phase, quadrature) / amplitude
+
+
+def measure_bandwidth(loop_factory, amplitude, dt=1.0e-4, f_min=10.0, f_max=400.0,
+                      ratio=1.25, tol_hz=0.2, settle_periods=3, measure_periods=4):
+    """
+    Return the -3 dB frequency (Hz) of a force loop at a command amplitude (N), piston blocked.
+
+    The gain (``measure_gain``) is evaluated on a geometric grid from ``f_min`` with the given
+    ``ratio`` until it first falls below 1/sqrt(2); the crossing is then bisected to
+    ``tol_hz``.  Raises HydraulicsError if the gain is already below 1/sqrt(2) at f_min or
+    never falls below it up to f_max.
+    """
+    f_min = _positive('f_min', f_min)
+    f_max = _positive('f_max', f_max)
+    ratio = _positive('ratio', ratio)
+    tol_hz = _positive('tol_hz', tol_hz)
+    if f_max <= f_min:
+        raise HydraulicsError(f'f_max must be > f_min = {f_min!r}, got {f_max!r}')
+    if ratio <= 1.0:
+        raise HydraulicsError(f'ratio must be > 1, got {ratio!r}')
+
+    def below(frequency):
+        gain = measure_gain(loop_factory, amplitude, frequency, dt, settle_periods,
+                            measure_periods)
+        return gain < _HALF_POWER
+
+    if below(f_min):
+        raise HydraulicsError(f'f_min = {f_min!r} Hz is already above the -3 dB frequency')
+    low = f_min
+    high = min(f_min * ratio, f_max)
+    while not below(high):
+        if high >= f_max:
+            raise HydraulicsError(f'no -3 dB crossing below f_max = {f_max!r} Hz')
+        low, high = high, min(high * ratio, f_max)
+    while high - low > tol_hz:
+        middle = 0.5 * (low + high)
+        if below(middle):
+            high = middle
+        else:
+            low = middle
+    return 0.5 * (low + high)

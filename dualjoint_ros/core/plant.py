@@ -1,0 +1,545 @@
+"""
+Simulated dual-actuator joint: inertia, friction, end stops, two force loops and sensors.
+
+The joint obeys I gamma_ddot = J^T f + w - b gamma_dot - T_c tanh(gamma_dot / v_eps) + tau_stop
+(eqs. 5-7 and 11 of the paper, with the friction and end stops of a real joint added), where
+f holds the forces of two closed force loops from ``hydraulics`` whose piston velocities are
+rho_dot_i = j_i gamma_dot.  Sensors return the actuator lengths, their rates and the actuator
+forces with noise, quantisation and injectable faults.  Plain scalar Python, deterministic
+given a seed.  The one deliberate NaN: a sensor in 'dropout' reads float('nan'), standing for
+a missing reading; the true state in a PlantSample is always finite.
+"""
+
+from dataclasses import dataclass
+import math
+import random
+
+from dualjoint_ros.core.geometry import Geometry
+from dualjoint_ros.core.hydraulics import FORCE_MODELS, make_force_loop
+
+__all__ = [
+    'ACTUATOR_FAULT_MODES',
+    'DISTURBANCE_KINDS',
+    'ActuatorFault',
+    'Disturbance',
+    'JointPlant',
+    'PlantError',
+    'PlantSample',
+    'SENSORS',
+    'SENSOR_FAULT_MODES',
+    'SensorFault',
+]
+
+DISTURBANCE_KINDS = ('none', 'constant', 'step', 'sine')
+SENSORS = ('rho_1', 'rho_2', 'rho_1_dot', 'rho_2_dot', 'force_1', 'force_2')
+SENSOR_FAULT_MODES = ('none', 'stuck', 'bias', 'noise', 'dropout', 'lag')
+ACTUATOR_FAULT_MODES = ('none', 'stuck', 'zero', 'fraction')
+
+_MAX_SUBSTEP_LIMIT = 1.0e-3
+_MODE_CODES = {mode: code for code, mode in enumerate(SENSOR_FAULT_MODES)}
+_NONE, _STUCK, _BIAS, _NOISE, _DROPOUT, _LAG = range(len(SENSOR_FAULT_MODES))
+
+
+class PlantError(ValueError):
+    """A plant parameter, input or fault setting violates its constraint."""
+
+
+def _number(name, value):
+    """Return value as a float after checking it is a finite real number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise PlantError(f'{name} must be a number, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise PlantError(f'{name} must be finite, got {value!r}')
+    return value
+
+
+def _at_least(name, value, bound, strict):
+    """Return value as a float after checking value > bound (strict) or value >= bound."""
+    value = _number(name, value)
+    if value < bound or (strict and value == bound):
+        raise PlantError(f'{name} must be {">" if strict else ">="} {bound}, got {value!r}')
+    return value
+
+
+@dataclass(frozen=True, slots=True)
+class Disturbance:
+    """
+    Disturbance torque w (N m) acting on the joint.
+
+    The paper's w is an output disturbance added to the joint angle (Figure 3, eq. 15); the
+    simulation applies it as a torque on the joint instead **[estimate]**, the physical
+    counterpart of a load torque.  kinds: 'none'; 'constant' (magnitude at all times);
+    'step' (magnitude from start_time on); 'sine' (magnitude sin(2 pi f (t - start_time))
+    from start_time on, frequency_hz > 0).
+    """
+
+    kind: str = 'none'
+    magnitude: float = 0.0
+    start_time: float = 0.0
+    frequency_hz: float = 0.0
+
+    def __post_init__(self):
+        """Check the kind and that every number is finite, start_time >= 0, f >= 0."""
+        if self.kind not in DISTURBANCE_KINDS:
+            raise PlantError(
+                f'disturbance.kind must be one of {DISTURBANCE_KINDS}, got {self.kind!r}')
+        _number('disturbance.magnitude', self.magnitude)
+        _at_least('disturbance.start_time', self.start_time, 0.0, False)
+        _at_least('disturbance.frequency_hz', self.frequency_hz, 0.0, self.kind == 'sine')
+
+    def torque(self, time):
+        """Return the disturbance torque (N m) at time s."""
+        kind = self.kind
+        if kind == 'none':
+            return 0.0
+        if kind == 'constant':
+            return self.magnitude
+        if time < self.start_time:
+            return 0.0
+        if kind == 'step':
+            return self.magnitude
+        return self.magnitude * math.sin(
+            2.0 * math.pi * self.frequency_hz * (time - self.start_time))
+
+
+@dataclass(frozen=True, slots=True)
+class SensorFault:
+    """
+    A sensor fault: mode in SENSOR_FAULT_MODES and magnitude in the sensor's unit.
+
+    'stuck' holds the last valid reading; 'bias' adds magnitude (m, m/s or N); 'noise' adds
+    Gaussian noise of std magnitude (>= 0); 'dropout' reads float('nan'); 'lag' passes the
+    reading through a first-order lag of time constant magnitude (s, > 0).
+    """
+
+    mode: str = 'none'
+    magnitude: float = 0.0
+
+    def __post_init__(self):
+        """Check the mode and the magnitude's constraint for that mode."""
+        if self.mode not in SENSOR_FAULT_MODES:
+            raise PlantError(
+                f'sensor fault mode must be one of {SENSOR_FAULT_MODES}, got {self.mode!r}')
+        if self.mode == 'noise':
+            _at_least('sensor fault magnitude (noise std)', self.magnitude, 0.0, False)
+        elif self.mode == 'lag':
+            _at_least('sensor fault magnitude (lag time constant, s)', self.magnitude, 0.0,
+                      True)
+        else:
+            _number('sensor fault magnitude', self.magnitude)
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorFault:
+    """
+    An actuator fault: mode in ACTUATOR_FAULT_MODES and magnitude.
+
+    'stuck' freezes the force at its value when the fault is set; 'zero' makes it collapse to
+    zero at once (lost pressure); 'fraction' makes the loop reach only magnitude * command,
+    with magnitude in [0, 1].
+    """
+
+    mode: str = 'none'
+    magnitude: float = 0.0
+
+    def __post_init__(self):
+        """Check the mode and, for 'fraction', that magnitude lies in [0, 1]."""
+        if self.mode not in ACTUATOR_FAULT_MODES:
+            raise PlantError(
+                f'actuator fault mode must be one of {ACTUATOR_FAULT_MODES}, '
+                f'got {self.mode!r}')
+        magnitude = _number('actuator fault magnitude', self.magnitude)
+        if self.mode == 'fraction' and not 0.0 <= magnitude <= 1.0:
+            raise PlantError(
+                f'actuator fault magnitude (fraction) must lie in [0, 1], got {magnitude!r}')
+
+
+@dataclass(frozen=True, slots=True)
+class PlantSample:
+    """True state and sensor readings at one instant (rad, rad/s, m, m/s, N)."""
+
+    time: float
+    gamma: float
+    gamma_dot: float
+    rho_1: float
+    rho_2: float
+    rho_1_dot: float
+    rho_2_dot: float
+    force_1: float
+    force_2: float
+    measured_rho_1: float
+    measured_rho_2: float
+    measured_rho_1_dot: float
+    measured_rho_2_dot: float
+    measured_force_1: float
+    measured_force_2: float
+
+
+class JointPlant:
+    """
+    Simulated joint with two hydraulic force loops, friction, end stops and sensors.
+
+    Dynamics: I gamma_ddot = j_1 f_1 + j_2 f_2 + w(t) - b gamma_dot
+    - T_c tanh(gamma_dot / v_eps) + tau_stop (eqs. 6, 7, 11).  Defaults: I = 0.71 kg m^2
+    **[paper]**; b = 0.05 N m s/rad, T_c = 0.1 N m, v_eps = 0.01 rad/s **[estimate]**.
+    Coulomb friction is smoothed by tanh, which never chatters; the price is a creep of
+    v_eps atanh(tau / T_c) under a torque below T_c instead of true stiction.
+
+    End stops **[estimate]**: default [-10 deg, psi + 10 deg], just beyond each actuator's
+    dead centre (gamma = 0 and psi); modelled as a one-sided spring-damper (default
+    2e4 N m/rad, 240 N m s/rad, about critical for 0.71 kg m^2) whose torque never pulls the
+    joint into the stop.  At the attainable 41 N m it yields about 2 mrad.
+
+    Integration: semi-implicit (symplectic) Euler in substeps of at most ``max_substep``
+    (default 1e-4 s) inside each ``advance`` period; in each substep the force loops advance
+    first with rho_dot_i = j_i gamma_dot, then gamma_dot and then gamma are updated with the
+    new forces.  Force commands are held over the period (zero-order hold).
+
+    Sensors, sampled at the end of each period: lengths rho_i with Gaussian noise (std
+    1e-5 m) and quantisation (1e-6 m); rates rho_dot_i with noise 1e-3 m/s; forces with
+    noise 0.5 N **[estimate]**.  The noise comes from ``random.Random(seed)``: one unit normal
+    per sensor and sample whatever the faults, so injecting a fault in one sensor leaves the
+    noise of the others unchanged; the 'noise' fault draws from a second generator seeded
+    from the first.
+    """
+
+    def __init__(self, geometry=None, inertia=0.71, viscous_friction=0.05,
+                 coulomb_friction=0.1, coulomb_velocity=0.01, end_stops=None,
+                 stop_stiffness=2.0e4, stop_damping=240.0, force_model='valve_chamber',
+                 force_loop_options=None, force_loop_factory=None, max_substep=1.0e-4,
+                 initial_angle=math.pi / 4.0, disturbance=None, length_noise_std=1.0e-5,
+                 length_quantization=1.0e-6, velocity_noise_std=1.0e-3, force_noise_std=0.5,
+                 seed=0):
+        """
+        Validate every parameter (SI units, angles in rad) and reset to initial_angle.
+
+        ``force_loop_factory`` (a callable returning an object with ``step``, ``reset`` and
+        ``force``) replaces ``force_model`` and ``force_loop_options`` when given.
+        """
+        if geometry is None:
+            geometry = Geometry()
+        if not isinstance(geometry, Geometry):
+            raise PlantError(f'geometry must be a Geometry, got {geometry!r}')
+        self.geometry = geometry
+        self.inertia = _at_least('inertia', inertia, 0.0, True)
+        self.viscous_friction = _at_least('viscous_friction', viscous_friction, 0.0, False)
+        self.coulomb_friction = _at_least('coulomb_friction', coulomb_friction, 0.0, False)
+        self.coulomb_velocity = _at_least('coulomb_velocity', coulomb_velocity, 0.0, True)
+        if end_stops is None:
+            end_stops = (-math.radians(10.0), geometry.psi + math.radians(10.0))
+        try:
+            lower, upper = end_stops
+        except (TypeError, ValueError):
+            raise PlantError(
+                f'end_stops must be a pair (lower, upper) in rad, got {end_stops!r}') from None
+        lower = _number('end_stops lower', lower)
+        upper = _number('end_stops upper', upper)
+        if not lower < upper:
+            raise PlantError(f'end_stops must satisfy lower < upper, got {end_stops!r}')
+        self.end_stops = (lower, upper)
+        self.stop_stiffness = _at_least('stop_stiffness', stop_stiffness, 0.0, True)
+        self.stop_damping = _at_least('stop_damping', stop_damping, 0.0, False)
+        self.max_substep = _at_least('max_substep', max_substep, 0.0, True)
+        stable = min(_MAX_SUBSTEP_LIMIT,
+                     0.5 * math.sqrt(self.inertia / self.stop_stiffness),
+                     0.5 * self.inertia / max(self.stop_damping, 1e-300),
+                     0.5 * self.inertia * self.coulomb_velocity
+                     / max(self.coulomb_friction, 1e-300))
+        if self.max_substep > stable:
+            raise PlantError(
+                f'max_substep must be <= {stable:.3g} s for a stable integration of the '
+                f'end stops and friction, got {max_substep!r}')
+        self.length_noise_std = _at_least('length_noise_std', length_noise_std, 0.0, False)
+        self.length_quantization = _at_least(
+            'length_quantization', length_quantization, 0.0, False)
+        self.velocity_noise_std = _at_least(
+            'velocity_noise_std', velocity_noise_std, 0.0, False)
+        self.force_noise_std = _at_least('force_noise_std', force_noise_std, 0.0, False)
+        if force_loop_factory is None:
+            if force_model not in FORCE_MODELS:
+                raise PlantError(
+                    f'force_model must be one of {FORCE_MODELS}, got {force_model!r}')
+            options = dict(force_loop_options or {})
+
+            def force_loop_factory():
+                return make_force_loop(force_model, **options)
+        elif not callable(force_loop_factory):
+            raise PlantError(f'force_loop_factory must be callable, got {force_loop_factory!r}')
+        else:
+            force_model = None
+        self.force_model = force_model
+        self.force_loops = (force_loop_factory(), force_loop_factory())
+        for loop in self.force_loops:
+            if not all(hasattr(loop, name) for name in ('step', 'reset', 'force')):
+                raise PlantError('force_loop_factory must return objects with step(), '
+                                 f'reset() and force, got {loop!r}')
+        self.set_disturbance(Disturbance() if disturbance is None else disturbance)
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+            raise PlantError(f'seed must be an int or None, got {seed!r}')
+        self._seed = seed
+        self._noise_std = (self.length_noise_std, self.length_noise_std,
+                           self.velocity_noise_std, self.velocity_noise_std,
+                           self.force_noise_std, self.force_noise_std)
+        self._quantization = (self.length_quantization, self.length_quantization,
+                              0.0, 0.0, 0.0, 0.0)
+        self.initial_angle = self._check_angle('initial_angle', initial_angle)
+        self._reseed(seed)
+        self.reset(self.initial_angle)
+
+    # ----------------------------------------------------------------------------------------
+    # State and configuration
+
+    @property
+    def time(self):
+        """Return the simulated time (s) since the last reset."""
+        return self._time
+
+    @property
+    def gamma(self):
+        """Return the true joint angle (rad)."""
+        return self._gamma
+
+    @property
+    def gamma_dot(self):
+        """Return the true joint velocity (rad/s)."""
+        return self._gamma_dot
+
+    @property
+    def last_sample(self):
+        """Return the PlantSample of the last advance() or reset()."""
+        return self._sample
+
+    @property
+    def disturbance(self):
+        """Return the active Disturbance."""
+        return self._disturbance
+
+    def set_disturbance(self, disturbance):
+        """Replace the disturbance torque (a Disturbance); its time is the plant's time."""
+        if not isinstance(disturbance, Disturbance):
+            raise PlantError(f'disturbance must be a Disturbance, got {disturbance!r}')
+        self._disturbance = disturbance
+
+    def sensor_fault(self, sensor):
+        """Return the SensorFault of one sensor (a name in SENSORS)."""
+        return self._sensor_faults[self._sensor_index(sensor)]
+
+    def actuator_fault(self, actuator):
+        """Return the ActuatorFault of actuator 1 or 2."""
+        return self._actuator_faults[self._actuator_index(actuator)]
+
+    def set_sensor_fault(self, sensor, mode, magnitude=0.0):
+        """
+        Inject (or clear, with mode 'none') a fault in one sensor from the next sample on.
+
+        sensor: one of SENSORS; mode: one of SENSOR_FAULT_MODES; magnitude as in SensorFault.
+        A 'stuck' or 'lag' fault starts from the last valid reading.
+        """
+        index = self._sensor_index(sensor)
+        fault = SensorFault(mode, magnitude)
+        self._sensor_faults[index] = fault
+        self._sensor_modes[index] = _MODE_CODES[fault.mode]
+        self._sensor_magnitudes[index] = float(fault.magnitude)
+        self._sensor_memory[index] = self._last_valid[index]
+
+    def set_actuator_fault(self, actuator, mode, magnitude=0.0):
+        """
+        Inject (or clear, with mode 'none') a fault in actuator 1 or 2.
+
+        mode: one of ACTUATOR_FAULT_MODES; magnitude in [0, 1] for 'fraction'.  'stuck'
+        freezes the force at its present value; 'zero' collapses it to zero and resets the
+        loop, so that on recovery the force builds up again from zero.
+        """
+        index = self._actuator_index(actuator)
+        fault = ActuatorFault(mode, magnitude)
+        self._actuator_faults[index] = fault
+        if fault.mode == 'stuck':
+            self._frozen_force[index] = self._forces[index]
+        elif fault.mode == 'zero':
+            self._frozen_force[index] = 0.0
+            self._forces[index] = 0.0
+            self.force_loops[index].reset()
+
+    def clear_faults(self):
+        """Remove every sensor and actuator fault."""
+        for sensor in SENSORS:
+            self.set_sensor_fault(sensor, 'none')
+        for actuator in (1, 2):
+            self.set_actuator_fault(actuator, 'none')
+
+    def reset(self, initial_angle=None, initial_velocity=0.0, seed=None):
+        """
+        Restart at rest forces, time 0, no faults, at initial_angle (rad, default the one given).
+
+        initial_velocity in rad/s; a seed (int) restarts the noise generators, otherwise their
+        streams continue.  Returns the PlantSample at time 0.
+        """
+        if initial_angle is None:
+            initial_angle = self.initial_angle
+        gamma = self._check_angle('initial_angle', initial_angle)
+        gamma_dot = _number('initial_velocity', initial_velocity)
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, int):
+                raise PlantError(f'seed must be an int or None, got {seed!r}')
+            self._reseed(seed)
+        for loop in self.force_loops:
+            loop.reset()
+        self._time = 0.0
+        self._gamma = gamma
+        self._gamma_dot = gamma_dot
+        self._forces = [float(self.force_loops[0].force), float(self.force_loops[1].force)]
+        self._frozen_force = [0.0, 0.0]
+        self._actuator_faults = [ActuatorFault(), ActuatorFault()]
+        self._sensor_faults = [SensorFault() for _ in SENSORS]
+        self._sensor_modes = [_NONE] * len(SENSORS)
+        self._sensor_magnitudes = [0.0] * len(SENSORS)
+        self._sensor_memory = [0.0] * len(SENSORS)
+        self._last_valid = [0.0] * len(SENSORS)
+        self._sample = self._measure(0.0)
+        return self._sample
+
+    # ----------------------------------------------------------------------------------------
+    # Simulation
+
+    def advance(self, force_command_1, force_command_2, period):
+        """
+        Hold the force commands (N) for period s (> 0) and return the PlantSample at its end.
+
+        The period is split into ceil(period / max_substep) equal substeps.
+        """
+        command_1 = _number('force_command_1', force_command_1)
+        command_2 = _number('force_command_2', force_command_2)
+        period = _at_least('period', period, 0.0, True)
+        count = max(int(math.ceil(period / self.max_substep - 1e-9)), 1)
+        h = period / count
+
+        fault_1, fault_2 = self._actuator_faults
+        active_1 = fault_1.mode in ('none', 'fraction')
+        active_2 = fault_2.mode in ('none', 'fraction')
+        if fault_1.mode == 'fraction':
+            command_1 *= fault_1.magnitude
+        if fault_2.mode == 'fraction':
+            command_2 *= fault_2.magnitude
+        force_1, force_2 = self._frozen_force
+        if active_1:
+            force_1 = self._forces[0]
+        if active_2:
+            force_2 = self._forces[1]
+        step_1 = self.force_loops[0].step
+        step_2 = self.force_loops[1].step
+
+        geometry = self.geometry
+        psi, r = geometry.psi, geometry.r
+        lam = r + geometry.k
+        base = lam * lam + r * r
+        two_lr = 2.0 * lam * r
+        lr = lam * r
+        inv_inertia = 1.0 / self.inertia
+        viscous = self.viscous_friction
+        coulomb = self.coulomb_friction
+        inv_v_eps = 1.0 / self.coulomb_velocity
+        lower, upper = self.end_stops
+        stiffness, damping = self.stop_stiffness, self.stop_damping
+        disturbance = self._disturbance
+        disturbed = disturbance.kind != 'none'
+        sin, cos, sqrt, tanh = math.sin, math.cos, math.sqrt, math.tanh
+
+        gamma, gamma_dot, start = self._gamma, self._gamma_dot, self._time
+        for index in range(count):
+            j_1 = lr * sin(gamma) / sqrt(base - two_lr * cos(gamma))
+            j_2 = -lr * sin(psi - gamma) / sqrt(base - two_lr * cos(psi - gamma))
+            if active_1:
+                force_1 = step_1(command_1, j_1 * gamma_dot, h)
+            if active_2:
+                force_2 = step_2(command_2, j_2 * gamma_dot, h)
+            torque = j_1 * force_1 + j_2 * force_2 - viscous * gamma_dot
+            if coulomb:
+                torque -= coulomb * tanh(gamma_dot * inv_v_eps)
+            if disturbed:
+                torque += disturbance.torque(start + index * h)
+            if gamma > upper:
+                stop = -stiffness * (gamma - upper) - damping * gamma_dot
+                if stop < 0.0:
+                    torque += stop
+            elif gamma < lower:
+                stop = stiffness * (lower - gamma) - damping * gamma_dot
+                if stop > 0.0:
+                    torque += stop
+            gamma_dot += h * torque * inv_inertia
+            gamma += h * gamma_dot
+
+        self._gamma, self._gamma_dot = gamma, gamma_dot
+        self._time = start + period
+        self._forces[0], self._forces[1] = float(force_1), float(force_2)
+        self._sample = self._measure(period)
+        return self._sample
+
+    # ----------------------------------------------------------------------------------------
+    # Helpers
+
+    def _check_angle(self, name, angle):
+        """Return a finite angle inside the end stops or raise PlantError."""
+        angle = _number(name, angle)
+        lower, upper = self.end_stops
+        if not lower <= angle <= upper:
+            raise PlantError(
+                f'{name} must lie within the end stops [{lower:.4g}, {upper:.4g}] rad, '
+                f'got {angle!r}')
+        return angle
+
+    @staticmethod
+    def _sensor_index(sensor):
+        """Return the index of a sensor name or raise PlantError."""
+        try:
+            return SENSORS.index(sensor)
+        except ValueError:
+            raise PlantError(f'sensor must be one of {SENSORS}, got {sensor!r}') from None
+
+    @staticmethod
+    def _actuator_index(actuator):
+        """Return 0 or 1 for actuator 1 or 2 or raise PlantError."""
+        if isinstance(actuator, bool) or actuator not in (1, 2):
+            raise PlantError(f'actuator must be one of (1, 2), got {actuator!r}')
+        return int(actuator) - 1
+
+    def _reseed(self, seed):
+        """Restart the sensor-noise generator and the fault-noise generator."""
+        self._rng = random.Random(seed)
+        self._fault_rng = random.Random(self._rng.getrandbits(64))
+
+    def _measure(self, period):
+        """Read every sensor at the present state and return a PlantSample."""
+        geometry = self.geometry
+        gamma, gamma_dot = self._gamma, self._gamma_dot
+        rho_1, rho_2 = geometry.lengths(gamma)
+        j_1, j_2 = geometry.jacobian(gamma)
+        force_1, force_2 = self._forces
+        true = (rho_1, rho_2, j_1 * gamma_dot, j_2 * gamma_dot, force_1, force_2)
+        gauss = self._rng.gauss
+        modes, magnitudes = self._sensor_modes, self._sensor_magnitudes
+        memory, last_valid = self._sensor_memory, self._last_valid
+        readings = [0.0] * len(SENSORS)
+        for index, value in enumerate(true):
+            value += self._noise_std[index] * gauss(0.0, 1.0)
+            mode = modes[index]
+            if mode == _BIAS:
+                value += magnitudes[index]
+            elif mode == _NOISE:
+                value += magnitudes[index] * self._fault_rng.gauss(0.0, 1.0)
+            elif mode == _LAG:
+                alpha = -math.expm1(-period / magnitudes[index])
+                memory[index] += alpha * (value - memory[index])
+                value = memory[index]
+            step = self._quantization[index]
+            if step > 0.0:
+                value = round(value / step) * step
+            if mode == _STUCK:
+                value = memory[index]
+            elif mode == _DROPOUT:
+                readings[index] = math.nan
+                continue
+            readings[index] = value
+            last_valid[index] = value
+        return PlantSample(self._time, gamma, gamma_dot, rho_1, rho_2, true[2], true[3],
+                           force_1, force_2, *readings)

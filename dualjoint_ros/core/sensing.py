@@ -1,0 +1,530 @@
+"""
+Redundant sensing of the joint angle from the two actuator lengths (eqs. 3-5).
+
+Each actuator length alone gives the angle up to a sign: eq. (3) from rho_1, eq. (4) from
+rho_2.  The paper resolves the sign, and maximises accuracy, by using eq. (3) when
+rho_1 > rho_2 and eq. (4) otherwise.  Near an actuator's dead centre (rho_i close to k:
+actuator 1 at gamma = 0, actuator 2 at gamma = psi) the argument of its arccos is close to 1,
+where d(arccos)/dx = -1 / sqrt(1 - x^2) is unbounded: a small length error becomes a large
+angle error.  The longer actuator is the one farther from its dead centre, so the rule always
+uses the better-conditioned equation.  On gamma in (psi - pi, pi) the rule is unambiguous.
+
+Lengths must be finite and lie in the physical range [k, k + 2 r].  Readings up to
+``LENGTH_TOLERANCE`` = 1e-4 m outside it (noise, calibration) are clamped into it; readings
+farther out raise ``SensorRangeError``.
+
+``SensorFaultMonitor`` is the per-sample fault detection the sensor fusion uses: it checks
+every reading, compares the two equations and falls back to the healthy sensor alone.
+"""
+
+from dataclasses import dataclass
+import math
+
+from dualjoint_ros.core.geometry import Geometry
+
+__all__ = [
+    'AngleEstimate',
+    'DEFAULT_VELOCITY_CUTOFF_HZ',
+    'DEFAULT_VELOCITY_METHOD',
+    'FilteredDifference',
+    'FusionResult',
+    'LENGTH_TOLERANCE',
+    'SensingError',
+    'SensorFaultMonitor',
+    'SensorRangeError',
+    'VELOCITY_METHODS',
+    'angle_from_one_sensor',
+    'estimate_angle',
+    'velocity_from_length_rates',
+]
+
+LENGTH_TOLERANCE = 1e-4
+"""Lengths (m) this far outside [k, k + 2 r] are clamped into it; farther out they raise."""
+
+VELOCITY_METHODS = ('length_rates', 'filtered_difference')
+
+DEFAULT_VELOCITY_METHOD = 'length_rates'
+"""
+Velocity method the fusion uses by default.
+
+Chosen by test_sensing.py::test_velocity_methods_under_plant_noise: with the plant's sensor
+noise (1e-5 m + 1e-6 m quantisation on lengths, 1e-3 m/s on rates, 500 Hz) the least-squares
+solution of eq. (5) has about a third of the RMS error of the best filtered difference.
+"""
+
+DEFAULT_VELOCITY_CUTOFF_HZ = 30.0
+"""Cutoff (Hz) of ``FilteredDifference`` by default: near the RMS optimum in the same test."""
+
+_NAMES = ('rho_1', 'rho_2')
+_INC_SMOOTHING = 0.2
+
+
+class SensingError(ValueError):
+    """A sensing parameter or non-length input is invalid."""
+
+
+class SensorRangeError(ValueError):
+    """An actuator length is non-finite or outside [k, k + 2 r] beyond LENGTH_TOLERANCE."""
+
+
+@dataclass(frozen=True, slots=True)
+class AngleEstimate:
+    """
+    Joint angle from both lengths (eqs. 3-4) with both single-sensor values.
+
+    ``gamma_from_rho_1`` is eq. (3) and ``gamma_from_rho_2`` eq. (4), each on its principal
+    branch (valid only on its side of the dead centre); ``source`` names the equation the
+    selection rule used.
+    """
+
+    gamma: float
+    gamma_from_rho_1: float
+    gamma_from_rho_2: float
+    disagreement: float
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class FusionResult:
+    """
+    One sample of ``SensorFaultMonitor``: fused angle and sensor health.
+
+    ``gamma`` is None when no sensor can be trusted (status ERROR); ``disagreement`` (rad) is
+    math.inf when it cannot be computed (a reading is unusable).
+    """
+
+    gamma: float | None
+    disagreement: float
+    healthy_1: bool
+    healthy_2: bool
+    source: str
+    status_level: str
+    reason: str
+
+
+def _check_length(name, rho, low, high):
+    """Return rho clamped into [low, high], or raise SensorRangeError (see LENGTH_TOLERANCE)."""
+    try:
+        value = float(rho)
+    except (TypeError, ValueError):
+        raise SensorRangeError(f'{name} must be a number in m, got {rho!r}') from None
+    problem = _length_problem(value, low, high)
+    if problem:
+        raise SensorRangeError(f'{name} {problem}')
+    return min(max(value, low), high)
+
+
+def _length_problem(value, low, high):
+    """Return '' if value is usable as a length in [low, high], else a readable reason."""
+    if not math.isfinite(value):
+        return (f'non-finite ({value!r}); allowed range [{low:.6g}, {high:.6g}] m')
+    if value < low - LENGTH_TOLERANCE:
+        return (f'= {value:.6g} m is too short: below the allowed range [{low:.6g}, '
+                f'{high:.6g}] m by more than {LENGTH_TOLERANCE:g} m')
+    if value > high + LENGTH_TOLERANCE:
+        return (f'= {value:.6g} m is too long: above the allowed range [{low:.6g}, '
+                f'{high:.6g}] m by more than {LENGTH_TOLERANCE:g} m')
+    return ''
+
+
+def _arccos_of_length(geometry, rho):
+    """Return arccos((lam^2 + r^2 - rho^2) / (2 lam r)) with the argument clamped to [-1, 1]."""
+    lam, r = geometry.lam, geometry.r
+    x = (lam * lam + r * r - rho * rho) / (2.0 * lam * r)
+    return math.acos(min(max(x, -1.0), 1.0))
+
+
+def _branch(sensor, a, psi, near):
+    """Return the sign branch of sensor's angle (+-a, or psi -+ a) nearest to ``near``."""
+    if sensor == 1:
+        return a if abs(a - near) <= abs(-a - near) else -a
+    low, high = psi - a, psi + a
+    return low if abs(low - near) <= abs(high - near) else high
+
+
+def _check_geometry(geometry):
+    if not isinstance(geometry, Geometry):
+        raise SensingError(f'geometry must be a Geometry, got {type(geometry).__name__}')
+
+
+def estimate_angle(geometry, rho_1, rho_2):
+    """
+    Return the joint angle from both actuator lengths (eqs. 3-4 with the paper's rule).
+
+    gamma is eq. (3) when rho_1 > rho_2, else eq. (4).  Raises SensorRangeError for a length
+    that is non-finite or outside [k, k + 2 r] by more than LENGTH_TOLERANCE.
+    """
+    _check_geometry(geometry)
+    low, high = geometry.length_limits
+    rho_1 = _check_length('rho_1', rho_1, low, high)
+    rho_2 = _check_length('rho_2', rho_2, low, high)
+    from_1 = _arccos_of_length(geometry, rho_1)
+    from_2 = geometry.psi - _arccos_of_length(geometry, rho_2)
+    if rho_1 > rho_2:
+        gamma, source = from_1, 'rho_1'
+    else:
+        gamma, source = from_2, 'rho_2'
+    return AngleEstimate(gamma, from_1, from_2, abs(from_1 - from_2), source)
+
+
+def angle_from_one_sensor(geometry, sensor, rho, previous_gamma):
+    """
+    Return the joint angle from one actuator length alone (eq. 3 or 4, sign resolved).
+
+    sensor 1: gamma = +-arccos(...); sensor 2: gamma = psi -+ arccos(...).  Of the two
+    branches the one nearest ``previous_gamma`` (rad) is returned.  Used when the other
+    sensor has failed.
+    """
+    _check_geometry(geometry)
+    if sensor not in (1, 2) or isinstance(sensor, bool):
+        raise SensingError(f'sensor must be 1 or 2, got {sensor!r}')
+    try:
+        previous = float(previous_gamma)
+    except (TypeError, ValueError):
+        raise SensingError(f'previous_gamma must be a number in rad, got {previous_gamma!r}'
+                           ) from None
+    if not math.isfinite(previous):
+        raise SensingError(f'previous_gamma must be finite, got {previous!r}')
+    low, high = geometry.length_limits
+    rho = _check_length(_NAMES[sensor - 1], rho, low, high)
+    return _branch(sensor, _arccos_of_length(geometry, rho), geometry.psi, previous)
+
+
+def velocity_from_length_rates(j_1, j_2, rho_1_dot, rho_2_dot):
+    """
+    Return the joint velocity (rad/s) from both length rates: least squares of eq. (5).
+
+    gamma_dot = (j_1 rho_1_dot + j_2 rho_2_dot) / (j_1^2 + j_2^2), with J (m/rad) from eq. (7).
+    """
+    norm2 = j_1 * j_1 + j_2 * j_2
+    if not norm2 > 0.0:
+        raise SensingError(f'|J|^2 = j_1^2 + j_2^2 must be > 0, got j_1={j_1!r}, j_2={j_2!r}')
+    value = (j_1 * rho_1_dot + j_2 * rho_2_dot) / norm2
+    if not math.isfinite(value):
+        raise SensingError('velocity_from_length_rates needs finite inputs, got '
+                           f'j=({j_1!r}, {j_2!r}), rho_dot=({rho_1_dot!r}, {rho_2_dot!r})')
+    return value
+
+
+class FilteredDifference:
+    """
+    Angular velocity by finite difference of gamma, through a first-order low-pass filter.
+
+    The alternative to eq. (5) for the velocity.  The filter is the exact discretisation of
+    1 / (1 + s / (2 pi cutoff_hz)) for each step dt.
+    """
+
+    __slots__ = ('_omega', '_previous', '_velocity')
+
+    def __init__(self, cutoff_hz=DEFAULT_VELOCITY_CUTOFF_HZ):
+        if isinstance(cutoff_hz, bool) or not isinstance(cutoff_hz, (int, float)):
+            raise SensingError(f'cutoff_hz must be a number in Hz, got {cutoff_hz!r}')
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0.0):
+            raise SensingError(f'cutoff_hz must be finite and > 0 Hz, got {cutoff_hz!r}')
+        self._omega = 2.0 * math.pi * float(cutoff_hz)
+        self._previous = None
+        self._velocity = 0.0
+
+    @property
+    def velocity(self):
+        """Return the last filtered velocity (rad/s)."""
+        return self._velocity
+
+    def update(self, gamma, dt):
+        """
+        Return the filtered velocity (rad/s) after angle sample gamma (rad), dt (s) later.
+
+        The first sample only initialises (returns 0.0).  dt <= 0, non-finite dt or gamma
+        return the last value and leave the state unchanged.
+        """
+        if not (math.isfinite(gamma) and math.isfinite(dt) and dt > 0.0):
+            return self._velocity
+        if self._previous is None:
+            self._previous = gamma
+            return self._velocity
+        raw = (gamma - self._previous) / dt
+        self._previous = gamma
+        self._velocity += (1.0 - math.exp(-self._omega * dt)) * (raw - self._velocity)
+        return self._velocity
+
+    def reset(self, gamma=None):
+        """Zero the velocity; the next update differences from gamma (rad) if given."""
+        if gamma is not None and not math.isfinite(gamma):
+            raise SensingError(f'reset gamma must be finite or None, got {gamma!r}')
+        self._previous = None if gamma is None else float(gamma)
+        self._velocity = 0.0
+
+
+def _to_float(value):
+    """Return value as float, or NaN when it is not a number (counted as non-finite)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+class SensorFaultMonitor:
+    """
+    Per-sample fault detection and fallback for the two length sensors.
+
+    Rules, in order:
+
+    * A reading that is non-finite or outside [k, k + 2 r] (beyond LENGTH_TOLERANCE) makes
+      that sensor faulty at once.
+    * With both readings usable, the disagreement is |g_1 - g_2|, where g_i is the angle from
+      sensor i alone with its sign branch chosen nearest the selection rule's angle (so it is
+      ~0 for healthy sensors on all of (psi - pi, pi), unlike the raw eqs. 3-4 outside
+      (0, psi)).  Above ``disagreement_threshold`` (rad) for ``detect_samples`` consecutive
+      samples, one sensor is declared faulty (stuck, bias, noise).  During those samples the
+      output is still the selection rule (status WARN).
+    * Near an actuator's dead centre its angle is dominated by length noise (about 0.018 rad
+      at gamma = 0 for 1e-5 m noise and the default geometry), so samples where either
+      |j_i| < ``min_sensitivity`` (m/rad, default 2.5e-3 **[estimate]**: 1e-5 m of noise is
+      then 4e-3 rad, a fifth of the default threshold) are not compared: the counters
+      restart.  This blind band is about 2.3 deg either side of each dead centre; the rule
+      uses the other, well-conditioned actuator there.
+    * Which one: the prediction is a constant-velocity extrapolation, per sample (the monitor
+      assumes a fixed sample period), of the fused angle just before the disagreement began:
+      gamma_pred = gamma_0 + n * increment_0, with the increment smoothed by an exponential
+      average (factor 0.2).  The sensor whose estimate is further from it is faulty; both
+      further than the threshold -> ERROR.  Exception: a sensor whose raw reading stayed
+      bit-identical over the window while the other moved is declared stuck.  (Without this
+      cue a sensor that freezes while it is the selected one would drag the fused history
+      with it and the healthy sensor would be blamed.)
+    * While one sensor is faulty the angle comes from the other alone (angle_from_one_sensor
+      with the previous angle); it recovers when its angle stays within threshold / 2 of the
+      healthy one for ``recover_samples`` consecutive comparable samples (hysteresis).
+    * Both faulty, or a fault with no history to tell which -> status ERROR, gamma None.
+      Leaving ERROR needs both readings usable and agreeing within threshold / 2 for
+      ``recover_samples`` samples.
+
+    Limits: a slow drift of the selected sensor moves the fused history with it and may be
+    blamed on the healthy sensor; while one sensor is faulty only range/finiteness faults of
+    the remaining one can be detected (there is no redundancy left), and its angle is noisy
+    near its own dead centre.  update() never raises.
+    """
+
+    __slots__ = ('_detect', '_fault_reason', '_frozen', '_gamma_prev', '_have_inc', '_inc',
+                 '_last_raw', '_min_sensitivity', '_mode', '_recover', '_recover_samples',
+                 '_ref_age', '_ref_gamma', '_ref_inc', '_suspect', '_threshold')
+
+    _BOTH, _ONLY_1, _ONLY_2, _ERROR = 0, 1, 2, 3
+
+    def __init__(self, disagreement_threshold=0.02, detect_samples=5, recover_samples=50,
+                 min_sensitivity=2.5e-3):
+        for name, value in (('disagreement_threshold', disagreement_threshold),
+                            ('min_sensitivity', min_sensitivity)):
+            if (isinstance(value, bool) or not isinstance(value, (int, float))
+                    or not math.isfinite(value) or value < 0.0
+                    or (value == 0.0 and name == 'disagreement_threshold')):
+                bound = '> 0 rad' if name == 'disagreement_threshold' else '>= 0 m/rad'
+                raise SensingError(f'{name} must be a finite number {bound}, got {value!r}')
+        for name, value in (('detect_samples', detect_samples),
+                            ('recover_samples', recover_samples)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise SensingError(f'{name} must be an integer >= 1, got {value!r}')
+        self._threshold = float(disagreement_threshold)
+        self._min_sensitivity = float(min_sensitivity)
+        self._detect = detect_samples
+        self._recover_samples = recover_samples
+        self.reset()
+
+    def reset(self):
+        """Forget all history: both sensors healthy, no fault, no previous angle."""
+        self._mode = self._BOTH
+        self._gamma_prev = None
+        self._inc = 0.0
+        self._have_inc = False
+        self._suspect = 0
+        self._ref_gamma = None
+        self._ref_inc = 0.0
+        self._ref_age = 0
+        self._recover = 0
+        self._fault_reason = ''
+        self._last_raw = [math.nan, math.nan]
+        self._frozen = [0, 0]
+
+    def _push(self, gamma):
+        """Append a fused angle to the history (previous angle, smoothed increment)."""
+        if self._gamma_prev is not None:
+            step = gamma - self._gamma_prev
+            if self._have_inc:
+                self._inc += _INC_SMOOTHING * (step - self._inc)
+            else:
+                self._inc = step
+                self._have_inc = True
+        self._gamma_prev = gamma
+
+    def _enter_error(self, reason):
+        self._mode = self._ERROR
+        self._fault_reason = reason
+        self._gamma_prev = None
+        self._have_inc = False
+        self._inc = 0.0
+        self._suspect = 0
+        self._recover = 0
+        return FusionResult(None, math.inf, False, False, 'none', 'ERROR', reason)
+
+    def _enter_single(self, healthy, angle, reason, disagreement):
+        self._mode = healthy
+        self._fault_reason = reason
+        self._suspect = 0
+        self._recover = 0
+        self._push(angle)
+        return FusionResult(angle, disagreement, healthy == 1, healthy == 2,
+                            _NAMES[healthy - 1], 'WARN',
+                            f'{reason}; angle from {_NAMES[healthy - 1]} alone')
+
+    def _comparable(self, geometry, gamma, values):
+        """Return True if both |j_i| at gamma are >= min_sensitivity (eq. 7)."""
+        lr = geometry.lam * geometry.r
+        floor = self._min_sensitivity
+        return (lr * abs(math.sin(gamma)) >= floor * values[0]
+                and lr * abs(math.sin(geometry.psi - gamma)) >= floor * values[1])
+
+    def update(self, rho_1, rho_2, geometry):
+        """Process one sample of both lengths (m); return the FusionResult. Never raises."""
+        raw = (_to_float(rho_1), _to_float(rho_2))
+        for i in (0, 1):
+            self._frozen[i] = self._frozen[i] + 1 if raw[i] == self._last_raw[i] else 0
+            self._last_raw[i] = raw[i]
+        if not isinstance(geometry, Geometry):
+            return FusionResult(None, math.inf, False, False, 'none', 'ERROR',
+                                f'geometry must be a Geometry, got {type(geometry).__name__}')
+        low, high = geometry.length_limits
+        problems = (_length_problem(raw[0], low, high), _length_problem(raw[1], low, high))
+        values = [None if problems[i] else min(max(raw[i], low), high) for i in (0, 1)]
+        arcs = [None if values[i] is None else _arccos_of_length(geometry, values[i])
+                for i in (0, 1)]
+        if self._mode == self._BOTH:
+            return self._update_both(geometry, raw, values, arcs, problems)
+        if self._mode == self._ERROR:
+            return self._update_error(geometry, values, arcs)
+        return self._update_single(geometry, values, arcs, problems)
+
+    @staticmethod
+    def _rule(psi, values, arcs):
+        """Return (gamma, source index, resolved disagreement) by the paper's rule."""
+        if values[0] > values[1]:
+            gamma, source = arcs[0], 0
+        else:
+            gamma, source = psi - arcs[1], 1
+        g_1 = _branch(1, arcs[0], psi, gamma)
+        g_2 = _branch(2, arcs[1], psi, gamma)
+        return gamma, source, abs(g_1 - g_2)
+
+    def _update_both(self, geometry, raw, values, arcs, problems):
+        psi = geometry.psi
+        bad = [values[i] is None for i in (0, 1)]
+        if bad[0] and bad[1]:
+            return self._enter_error(f'rho_1 {problems[0]}; rho_2 {problems[1]}')
+        if bad[0] or bad[1]:
+            healthy = 2 if bad[0] else 1
+            near = self._gamma_prev
+            if near is None:  # no history: the principal branch of eq. (3) or (4)
+                near = arcs[0] if healthy == 1 else psi - arcs[1]
+            angle = _branch(healthy, arcs[healthy - 1], psi, near)
+            faulty = 2 - healthy
+            return self._enter_single(healthy, angle, f'{_NAMES[faulty]} {problems[faulty]}',
+                                      math.inf)
+        gamma, source, disagreement = self._rule(psi, values, arcs)
+        threshold = self._threshold
+        if disagreement <= threshold or not self._comparable(geometry, gamma, values):
+            self._suspect = 0
+            self._push(gamma)
+            return FusionResult(gamma, disagreement, True, True, _NAMES[source], 'OK', '')
+        if self._suspect == 0:
+            self._ref_gamma = self._gamma_prev
+            self._ref_inc = self._inc if self._have_inc else 0.0
+            self._ref_age = 0
+        self._suspect += 1
+        self._ref_age += 1
+        if self._suspect < self._detect:
+            self._gamma_prev = gamma
+            return FusionResult(
+                gamma, disagreement, True, True, _NAMES[source], 'WARN',
+                f'rho_1 and rho_2 disagree by {disagreement:.3f} rad > {threshold:g} '
+                f'({self._suspect} of {self._detect} samples)')
+        return self._identify(psi, raw, arcs, gamma, disagreement)
+
+    def _identify(self, psi, raw, arcs, gamma, disagreement):
+        """Decide which sensor is faulty after a confirmed disagreement."""
+        threshold = self._threshold
+        head = f'by {disagreement:.3f} rad > {threshold:g} for {self._detect} samples'
+        min_frozen = max(self._detect - 1, 1)
+        frozen = [self._frozen[i] >= min_frozen for i in (0, 1)]
+        prediction = None
+        if self._ref_gamma is not None:
+            prediction = self._ref_gamma + self._ref_inc * self._ref_age
+        if frozen[0] != frozen[1]:
+            faulty = 0 if frozen[0] else 1
+            why = f'{_NAMES[faulty]} frozen at {raw[faulty]:.6g} m'
+        elif prediction is None:
+            return self._enter_error(f'rho_1 and rho_2 disagree {head}; no history to tell '
+                                     'which sensor is wrong')
+        else:
+            off = [abs(_branch(1, arcs[0], psi, prediction) - prediction),
+                   abs(_branch(2, arcs[1], psi, prediction) - prediction)]
+            if min(off) > threshold or off[0] == off[1]:
+                return self._enter_error(
+                    f'rho_1 and rho_2 disagree {head}; both off prediction ({off[0]:.3f}, '
+                    f'{off[1]:.3f} rad)')
+            faulty = 0 if off[0] > off[1] else 1
+            why = f'{_NAMES[faulty]} off prediction by {off[faulty]:.3f} rad'
+        healthy = 2 - faulty
+        near = gamma if prediction is None else prediction
+        angle = _branch(healthy, arcs[healthy - 1], psi, near)
+        self._gamma_prev = near
+        self._inc = self._ref_inc
+        return self._enter_single(
+            healthy, angle,
+            f'{_NAMES[faulty]} disagrees with {_NAMES[healthy - 1]} {head}; {why}',
+            disagreement)
+
+    def _update_single(self, geometry, values, arcs, problems):
+        psi = geometry.psi
+        healthy = self._mode
+        h, f = healthy - 1, 2 - healthy
+        if values[h] is None:
+            return self._enter_error(f'{_NAMES[h]} {problems[h]} while {_NAMES[f]} is faulty '
+                                     f'({self._fault_reason})')
+        angle = _branch(healthy, arcs[h], psi, self._gamma_prev)
+        self._push(angle)
+        if values[f] is None:
+            disagreement = math.inf
+            self._recover = 0
+        else:
+            disagreement = abs(_branch(f + 1, arcs[f], psi, angle) - angle)
+            agrees = (disagreement <= 0.5 * self._threshold
+                      and self._comparable(geometry, angle, values))
+            self._recover = self._recover + 1 if agrees else 0
+        if self._recover >= self._recover_samples:
+            self._mode = self._BOTH
+            self._recover = 0
+            self._suspect = 0
+            return FusionResult(
+                angle, disagreement, True, True, _NAMES[h], 'OK',
+                f'{_NAMES[f]} recovered: within {0.5 * self._threshold:g} rad of {_NAMES[h]} '
+                f'for {self._recover_samples} samples')
+        return FusionResult(angle, disagreement, healthy == 1, healthy == 2, _NAMES[h], 'WARN',
+                            f'{self._fault_reason}; angle from {_NAMES[h]} alone')
+
+    def _update_error(self, geometry, values, arcs):
+        if values[0] is None or values[1] is None:
+            self._recover = 0
+            return FusionResult(None, math.inf, False, False, 'none', 'ERROR',
+                                self._fault_reason)
+        gamma, source, disagreement = self._rule(geometry.psi, values, arcs)
+        agrees = (disagreement <= 0.5 * self._threshold
+                  and self._comparable(geometry, gamma, values))
+        self._recover = self._recover + 1 if agrees else 0
+        if self._recover >= self._recover_samples:
+            self._mode = self._BOTH
+            self._recover = 0
+            self._push(gamma)
+            return FusionResult(
+                gamma, disagreement, True, True, _NAMES[source], 'OK',
+                f'recovered: rho_1 and rho_2 within {0.5 * self._threshold:g} rad for '
+                f'{self._recover_samples} samples')
+        return FusionResult(None, disagreement, False, False, 'none', 'ERROR',
+                            self._fault_reason)

@@ -1,0 +1,229 @@
+"""
+What every dualjoint_ros node shares: parameters, QoS, guarded callbacks, diagnostics, main().
+
+A node subclasses :class:`DualJointNode`, lists its parameters in ``PARAMS`` and implements
+``validate_configuration`` (build the core objects from a full parameter set, raising
+ParameterError if they refuse), ``apply_parameters`` (take a validated change live) and
+``diagnostic_report``.
+"""
+
+import math
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from dualjoint_ros.core.geometry import Geometry, GeometryError
+from dualjoint_ros.core.parameters import check_value, Param, ParameterError
+from dualjoint_ros.core.safety import InputWatchdog
+from msg_adapters import diagnostic_array, diagnostic_status, MessageError
+
+# Loop topics: reliable so that `ros2 topic echo`, the recorder and lockstep never lose a
+# sample on one host; keep-last depth 1 so that a late sample is replaced, never queued.
+LOOP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE)
+DIAGNOSTICS_QOS = 10
+DIAGNOSTICS_PERIOD = 1.0
+LOG_THROTTLE = 2.0
+
+GEOMETRY_PARAMS = (
+    Param('geometry.psi', math.pi / 2.0, 'Separating angle psi of the two actuators [estimate]',
+          'rad', low=0.01, high=math.pi - 0.01, read_only=True),
+    Param('geometry.r', 0.05, 'Crank arm length r [estimate]', 'm', low=1e-3, high=10.0,
+          read_only=True),
+    Param('geometry.k', 0.20, 'Shortest actuator length k [estimate]', 'm', low=1e-3,
+          high=10.0, read_only=True),
+)
+INPUT_TIMEOUT = Param(
+    'input_timeout', 0.05, 'Age of the last good input after which the node goes to its safe '
+    'output', 's', low=0.001, high=10.0)
+
+_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+def geometry_from(params):
+    """Return the Geometry held in a parameter dict, as ParameterError if it is invalid."""
+    try:
+        return Geometry(params['geometry.psi'], params['geometry.r'], params['geometry.k'])
+    except GeometryError as error:
+        raise ParameterError(str(error)) from None
+
+
+def _descriptor(param):
+    """Return the ROS ParameterDescriptor of a Param (type, range, read-only, description)."""
+    unit = f' [{param.unit}]' if param.unit else ''
+    descriptor = ParameterDescriptor(
+        name=param.name, type=_TYPES[param.kind], description=param.description + unit,
+        read_only=param.read_only,
+        additional_constraints=f'allowed: {param.allowed()}')
+    if param.kind is float and param.low is not None and param.high is not None:
+        descriptor.floating_point_range = [
+            FloatingPointRange(from_value=float(param.low), to_value=float(param.high))]
+    elif param.kind is int and param.low is not None and param.high is not None:
+        descriptor.integer_range = [IntegerRange(from_value=int(param.low),
+                                                 to_value=int(param.high), step=1)]
+    return descriptor
+
+
+class DualJointNode(Node):
+    """Base class: declared, validated, live parameters; drop accounting; /diagnostics at 1 Hz."""
+
+    PARAMS = ()
+
+    def __init__(self, node_name, **kwargs):
+        """Declare and validate every parameter, then start diagnostics."""
+        super().__init__(node_name, **kwargs)
+        self._specs = {param.name: param for param in self.PARAMS}
+        for param in self.PARAMS:
+            self.declare_parameter(param.name, param.default, _descriptor(param))
+        params = {name: check_value(spec, self.get_parameter(name).value)
+                  for name, spec in self._specs.items()}
+        self.validate_configuration(params)
+        self.params = params
+        self.dropped = {}
+        self.last_drop = ''
+        self.cycles = 0
+        self._cycles_at_report = 0
+        self._last_report_ns = self.now_ns()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._post_set_parameters)
+        self._diagnostics = self.create_publisher(
+            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        ns = self.get_namespace()
+        self.hardware_id = 'dualjoint' + ('' if ns == '/' else ns)
+
+    # -- hooks for subclasses ---------------------------------------------------------------
+    def validate_configuration(self, params):
+        """Raise ParameterError if this full parameter set cannot configure the node."""
+
+    def apply_parameters(self, changed):
+        """Take the changed parameter names (already in self.params) live."""
+
+    def diagnostic_report(self, now_ns):
+        """Return (level, message, key/values) for /diagnostics."""
+        return 'OK', 'running', {}
+
+    # -- helpers ----------------------------------------------------------------------------
+    def now_ns(self):
+        """Return the node clock's time in ns (sim time under use_sim_time)."""
+        return self.get_clock().now().nanoseconds
+
+    def make_watchdog(self):
+        """Return an InputWatchdog using the input_timeout parameter."""
+        return InputWatchdog(self.params['input_timeout'])
+
+    def subscribe(self, msg_type, topic, handler, qos=LOOP_QOS):
+        """Subscribe so that a bad message is dropped, counted and logged, never raised."""
+        def guarded(msg):
+            try:
+                handler(msg)
+            except (ValueError, ArithmeticError) as error:
+                self.drop(topic, error)
+        return self.create_subscription(msg_type, topic, guarded, qos)
+
+    def drop(self, topic, error):
+        """Count a dropped input or refused output on topic and log it (throttled)."""
+        self.dropped[topic] = self.dropped.get(topic, 0) + 1
+        self.last_drop = f'{topic}: {error}'
+        self.get_logger().warning(
+            f'dropped message on {topic}: {error}', throttle_duration_sec=LOG_THROTTLE)
+
+    def publish(self, publisher, build, *args):
+        """Publish build(*args); a refused (non-finite) message is counted, never sent."""
+        try:
+            msg = build(*args)
+        except MessageError as error:
+            self.drop(publisher.topic_name, error)
+            return False
+        publisher.publish(msg)
+        return True
+
+    # -- parameters -------------------------------------------------------------------------
+    def _on_set_parameters(self, parameters):
+        """Refuse a change unless every value and the resulting configuration are valid."""
+        candidate = dict(self.params)
+        try:
+            for parameter in parameters:
+                spec = self._specs.get(parameter.name)
+                if spec is None:
+                    continue
+                candidate[parameter.name] = check_value(spec, parameter.value)
+            self.validate_configuration(candidate)
+        except ParameterError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _post_set_parameters(self, parameters):
+        changed = set()
+        for parameter in parameters:
+            spec = self._specs.get(parameter.name)
+            if spec is not None:
+                self.params[parameter.name] = check_value(spec, parameter.value)
+                changed.add(parameter.name)
+        if changed:
+            self.get_logger().info(
+                'parameters changed: ' + ', '.join(
+                    f'{name}={self.params[name]!r}' for name in sorted(changed)))
+            self.apply_parameters(changed)
+
+    # -- diagnostics ------------------------------------------------------------------------
+    def _publish_diagnostics(self):
+        now = self.now_ns()
+        elapsed = (now - self._last_report_ns) * 1e-9
+        rate = (self.cycles - self._cycles_at_report) / elapsed if elapsed > 0 else 0.0
+        self._last_report_ns, self._cycles_at_report = now, self.cycles
+        level, message, values = self.diagnostic_report(now)
+        values = {'achieved_rate_hz': rate, **values,
+                  'dropped_messages': sum(self.dropped.values())}
+        if self.last_drop:
+            values['last_drop'] = self.last_drop
+        if level != 'OK':
+            self.get_logger().warning(
+                f'{level}: {message}', throttle_duration_sec=LOG_THROTTLE)
+        status = diagnostic_status(
+            self.get_fully_qualified_name(), self.hardware_id, level, message, values)
+        self._diagnostics.publish(diagnostic_array(now, [status]))
+
+
+def spin(nodes):
+    """Spin nodes on one EventsExecutor until shutdown (SIGINT/SIGTERM); always clean up."""
+    executor = EventsExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        # spin_once in a loop: EventsExecutor.spin() was seen not to return after shutdown.
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def run(node_class, args=None):
+    """Entry point of one node executable: init, build (refusing bad parameters), spin."""
+    rclpy.init(args=args)
+    try:
+        node = node_class()
+    except (ParameterError, ParameterException) as error:
+        print(f'{node_class.__name__}: invalid parameter: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        sys.exit(1)
+    spin([node])

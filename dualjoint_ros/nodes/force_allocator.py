@@ -1,0 +1,151 @@
+"""
+force_allocator node: joint torque -> two actuator forces (eqs. 6, 8-10), saturation-aware.
+
+joint/effort_command (+ the latest joint/state for the Jacobian) -> actuators/force_command,
+computed on arrival of each command and stamped with its stamp.  With one actuator declared
+failed (``failed_actuator``) all torque goes to the other, f = tau / j_healthy within the force
+limit.  Watchdog: a stale effort command or joint/state gives zero forces (ERROR).
+"""
+
+from sensor_msgs.msg import JointState
+
+from dualjoint_ros.core.allocation import allocate, allocate_single, AllocationError, MODES
+from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.signals import ForceCommand
+from dualjoint_ros.nodes.base import (
+    DualJointNode,
+    geometry_from,
+    GEOMETRY_PARAMS,
+    INPUT_TIMEOUT,
+    LOOP_QOS,
+    run,
+)
+from msg_adapters import effort_from_msg, force_command_to_msg, joint_reading_from_msg, stamp_to_ns
+
+WATCHDOG_PERIOD = 0.01  # s
+FAILED_ACTUATOR_CHOICES = ('none', 'actuator_1', 'actuator_2')
+
+
+class ForceAllocatorNode(DualJointNode):
+    """Split the commanded joint torque between the two actuators."""
+
+    PARAMS = GEOMETRY_PARAMS + (
+        Param('mode', 'two_norm', 'Allocation: minimum 2-norm (eq. 8), minimum infinity-norm '
+              '(eq. 9), blend of the two, or 2-norm plus null-space preload (eq. 10)',
+              choices=MODES),
+        Param('blend_weight', 0.5, 'Blend: share alpha of the torque allocated by the 2-norm, '
+              'the rest by the infinity-norm', low=0.0, high=1.0),
+        Param('preload_force', 0.0, 'Preload: magnitude F_pl of the null-space force F_pl n',
+              'N', low=-10000.0, high=10000.0),
+        Param('force_limit', 510.0, 'Largest force sent to either actuator [paper]', 'N',
+              low=1.0, high=100000.0),
+        Param('failed_actuator', 'none', 'Actuator known to have failed: all torque goes to '
+              'the other', choices=FAILED_ACTUATOR_CHOICES),
+        INPUT_TIMEOUT,
+    )
+
+    def __init__(self, **kwargs):
+        """Declare parameters, then the force publisher, the two inputs and the watchdog."""
+        super().__init__('force_allocator', **kwargs)
+        self.geometry = geometry_from(self.params)
+        self.state_input = self.make_watchdog()
+        self.command_input = self.make_watchdog()
+        self.gamma = None
+        self.saturations = 0
+        self.weak_arm = 0
+        self.last_allocation = None
+        self.publisher = self.create_publisher(JointState, 'actuators/force_command', LOOP_QOS)
+        self.subscribe(JointState, 'joint/state', self.on_state)
+        self.subscribe(JointState, 'joint/effort_command', self.on_effort)
+        self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
+
+    def validate_configuration(self, params):
+        """Check the allocation settings with the core (it names the bad one)."""
+        geometry = geometry_from(params)
+        j_1, j_2 = geometry.jacobian(geometry.psi / 2.0)
+        try:
+            allocate(j_1, j_2, geometry.psi / 2.0, 0.0, params['mode'], params['force_limit'],
+                     params['blend_weight'], params['preload_force'])
+        except AllocationError as error:
+            raise ParameterError(str(error)) from None
+
+    def apply_parameters(self, changed):
+        """Allocation settings are read at every sample; only the timeouts need updating."""
+        self.state_input.set_timeout(self.params['input_timeout'])
+        self.command_input.set_timeout(self.params['input_timeout'])
+
+    def on_state(self, msg):
+        """Keep the latest joint angle, for the Jacobian."""
+        stamp_to_ns(msg.header.stamp)
+        self.gamma = joint_reading_from_msg(msg).gamma
+        self.state_input.arrived(self.now_ns())
+
+    def on_effort(self, msg):
+        """Allocate one torque command and publish the forces with its stamp."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        tau = effort_from_msg(msg)
+        now = self.now_ns()
+        self.command_input.arrived(now)
+        if self.state_input.check(now):
+            self.publish(self.publisher, force_command_to_msg, ForceCommand(0.0, 0.0), stamp)
+            return
+        command = self.allocate(tau)
+        self.cycles += 1
+        self.publish(self.publisher, force_command_to_msg, command, stamp)
+
+    def allocate(self, tau):
+        """Return the ForceCommand for torque tau at the latest joint angle."""
+        params = self.params
+        j_1, j_2 = self.geometry.jacobian(self.gamma)
+        failed = params['failed_actuator']
+        if failed == 'none':
+            allocation = allocate(
+                j_1, j_2, self.gamma, tau, params['mode'], params['force_limit'],
+                params['blend_weight'], params['preload_force'])
+            self.last_allocation = allocation
+            self.saturations += allocation.saturated
+            return ForceCommand(allocation.f_1, allocation.f_2)
+        healthy_j = j_2 if failed == 'actuator_1' else j_1
+        force, _, saturated, arm_ok = allocate_single(healthy_j, tau, params['force_limit'])
+        self.saturations += saturated
+        self.weak_arm += not arm_ok
+        if failed == 'actuator_1':
+            return ForceCommand(0.0, force)
+        return ForceCommand(force, 0.0)
+
+    def on_watchdog(self):
+        """Command zero forces while the effort command or joint/state is stale."""
+        now = self.now_ns()
+        if self.command_input.check(now) or self.state_input.check(now):
+            self.publish(self.publisher, force_command_to_msg, ForceCommand(0.0, 0.0), now)
+
+    def diagnostic_report(self, now_ns):
+        """Report saturation counts, the moment-arm warning and the input ages."""
+        values = {'mode': self.params['mode'], 'saturation_count': self.saturations,
+                  'failed_actuator': self.params['failed_actuator']}
+        for name, watch in (('state', self.state_input), ('command', self.command_input)):
+            age = watch.age(now_ns)
+            values[f'{name}_input_age_s'] = 'never' if age is None else age
+        stale = [name for name, watch in (
+            ('joint/state', self.state_input), ('joint/effort_command', self.command_input))
+            if watch.check(now_ns)]
+        if stale:
+            return 'ERROR', f'zero force: {" and ".join(stale)} stale or never received', values
+        failed = self.params['failed_actuator']
+        if failed != 'none':
+            if self.weak_arm:
+                values['weak_moment_arm_samples'] = self.weak_arm
+                self.weak_arm = 0
+                return 'ERROR', (f'{failed} failed and the healthy actuator is near its dead '
+                                 'centre: torque cannot be delivered'), values
+            return 'WARN', f'{failed} failed: all torque on the other actuator', values
+        return 'OK', f'allocating ({self.params["mode"]})', values
+
+
+def main(args=None):
+    """Run the force_allocator node (ros2 run dualjoint_ros force_allocator)."""
+    run(ForceAllocatorNode, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,242 @@
+"""
+hydraulic_plant node: the simulated joint, its load and two force-controlled hydraulic actuators.
+
+Every 1 / ``rate_hz`` s it advances the simulation one period with the latest force command
+held, then publishes the sensor readings on actuators/state and the truth on joint/true_state,
+both stamped with the sample time.  A force command answers the sample whose stamp it carries:
+the plant counts deadline hits (answered before the next sample) and the sensor-to-actuation
+latency.  Watchdog: a force command older than ``input_timeout`` is replaced by zero force
+(valves centred), ERROR on /diagnostics, until fresh commands arrive.
+"""
+
+import math
+
+from sensor_msgs.msg import JointState
+
+from dualjoint_ros.core.hydraulics import FORCE_MODELS
+from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.plant import (
+    ACTUATOR_FAULT_MODES,
+    Disturbance,
+    DISTURBANCE_KINDS,
+    JointPlant,
+    PlantError,
+    SENSOR_FAULT_MODES,
+)
+from dualjoint_ros.core.signals import ActuatorReading, JointReading
+from dualjoint_ros.nodes.base import (
+    DualJointNode,
+    geometry_from,
+    GEOMETRY_PARAMS,
+    INPUT_TIMEOUT,
+    LOOP_QOS,
+    run,
+)
+from dualjoint_ros.tools.statistics import percentile
+from msg_adapters import (
+    actuator_reading_to_msg,
+    force_command_from_msg,
+    joint_reading_to_msg,
+    stamp_to_ns,
+)
+
+FAULT_PARAMS = tuple(
+    param for index in (1, 2) for param in (
+        Param(f'fault.sensor_{index}.mode', 'none',
+              f'Fault injected in the length sensor of actuator {index}',
+              choices=SENSOR_FAULT_MODES),
+        Param(f'fault.sensor_{index}.magnitude', 0.0,
+              'bias (m), extra noise std (m) or lag time constant (s) of that fault', '',
+              low=-1.0, high=10.0),
+        Param(f'fault.actuator_{index}.mode', 'none',
+              f'Fault injected in actuator {index}: force stuck, collapsing to zero, or '
+              'reaching only a fraction of its command', choices=ACTUATOR_FAULT_MODES),
+        Param(f'fault.actuator_{index}.magnitude', 0.0,
+              'Fraction of the command reached, for the fraction fault', '', low=0.0, high=1.0),
+    ))
+
+# Plant parameters applied live to the running simulation, which keeps its state.
+LIVE_PLANT = ('inertia', 'viscous_friction', 'coulomb_friction')
+
+
+def _plant(params):
+    """Return a JointPlant built from the parameters (ParameterError if it refuses them)."""
+    try:
+        return JointPlant(
+            geometry=geometry_from(params), inertia=params['inertia'],
+            viscous_friction=params['viscous_friction'],
+            coulomb_friction=params['coulomb_friction'], force_model=params['force_model'],
+            force_loop_options={'force_limit': params['force_limit']},
+            initial_angle=params['initial_angle'], disturbance=_disturbance(params),
+            length_noise_std=params['sensor.length_noise'],
+            length_quantization=params['sensor.length_quantization'],
+            velocity_noise_std=params['sensor.velocity_noise'],
+            force_noise_std=params['sensor.force_noise'], seed=params['seed'])
+    except PlantError as error:
+        raise ParameterError(str(error)) from None
+
+
+def _disturbance(params):
+    try:
+        return Disturbance(
+            params['disturbance.kind'], params['disturbance.magnitude'],
+            params['disturbance.start_time'], params['disturbance.frequency_hz'])
+    except PlantError as error:
+        raise ParameterError(str(error)) from None
+
+
+class HydraulicPlantNode(DualJointNode):
+    """Simulate the joint at a fixed rate and serve its sensors like hardware."""
+
+    PARAMS = GEOMETRY_PARAMS + (
+        Param('rate_hz', 500.0, 'Sample rate of the plant, the rate of the whole loop', 'Hz',
+              low=10.0, high=5000.0, read_only=True),
+        Param('inertia', 0.71, 'True load inertia I [paper]', 'kg m^2', low=0.001, high=100.0),
+        Param('viscous_friction', 0.05, 'Viscous friction b [estimate]', 'N m s/rad',
+              low=0.0, high=1000.0),
+        Param('coulomb_friction', 0.1, 'Coulomb friction T_c (tanh-smoothed) [estimate]',
+              'N m', low=0.0, high=1000.0),
+        Param('force_model', 'valve_chamber', 'Actuator force loop: valve and chamber '
+              '(Merritt) model, or a rate-limited first-order lag [estimate]',
+              choices=FORCE_MODELS, read_only=True),
+        Param('force_limit', 510.0, 'Force saturation of each actuator [paper]', 'N',
+              low=1.0, high=100000.0, read_only=True),
+        Param('sensor.length_noise', 1e-5, 'Std of the length sensor noise', 'm',
+              low=0.0, high=0.01, read_only=True),
+        Param('sensor.length_quantization', 1e-6, 'Length sensor resolution', 'm',
+              low=0.0, high=0.001, read_only=True),
+        Param('sensor.velocity_noise', 1e-3, 'Std of the actuator rate sensor noise', 'm/s',
+              low=0.0, high=1.0, read_only=True),
+        Param('sensor.force_noise', 0.5, 'Std of the force sensor noise', 'N',
+              low=0.0, high=1000.0, read_only=True),
+        Param('disturbance.kind', 'none', 'Disturbance torque w on the joint',
+              choices=DISTURBANCE_KINDS),
+        Param('disturbance.magnitude', 0.0, 'Disturbance torque magnitude', 'N m',
+              low=-1000.0, high=1000.0),
+        Param('disturbance.frequency_hz', 1.0, 'Frequency of the sine disturbance', 'Hz',
+              low=0.0, high=1000.0),
+        Param('disturbance.start_time', 0.0, 'Simulated time at which a step or sine '
+              'disturbance starts', 's', low=0.0, high=1e6),
+        Param('initial_angle', 0.785, 'Joint angle at start', 'rad', low=-3.2, high=3.2,
+              read_only=True),
+        Param('seed', 1, 'Seed of the sensor noise', low=0, high=2**31 - 1, read_only=True),
+        INPUT_TIMEOUT,
+    ) + FAULT_PARAMS
+
+    def __init__(self, **kwargs):
+        """Declare parameters, build the plant, then the publishers, input and timer."""
+        super().__init__('hydraulic_plant', **kwargs)
+        self.plant = _plant(self.params)
+        self._apply_faults()
+        self.period = 1.0 / self.params['rate_hz']
+        self.command = (0.0, 0.0)
+        self.command_input = self.make_watchdog()
+        self.sample_stamp_ns = None
+        self.answered = True
+        self.last_tick_ns = None
+        self.deadline_hits = 0
+        self.deadline_misses = 0
+        self.latencies = []
+        self.jitters = []
+        self.state_publisher = self.create_publisher(JointState, 'actuators/state', LOOP_QOS)
+        self.truth_publisher = self.create_publisher(JointState, 'joint/true_state', LOOP_QOS)
+        self.subscribe(JointState, 'actuators/force_command', self.on_force_command)
+        self.create_timer(self.period, self.on_timer)
+
+    def validate_configuration(self, params):
+        """Build a plant and disturbance from the parameters: the core names a bad value."""
+        _plant(params)
+
+    def apply_parameters(self, changed):
+        """Apply live changes to the running simulation, keeping its state."""
+        plant, params = self.plant, self.params
+        for name in LIVE_PLANT:
+            setattr(plant, name, params[name])
+        if any(name.startswith('disturbance.') for name in changed):
+            plant.set_disturbance(_disturbance(params))
+        if any(name.startswith('fault.') for name in changed):
+            self._apply_faults()
+        self.command_input.set_timeout(params['input_timeout'])
+
+    def _apply_faults(self):
+        for index in (1, 2):
+            self.plant.set_sensor_fault(
+                f'rho_{index}', self.params[f'fault.sensor_{index}.mode'],
+                self.params[f'fault.sensor_{index}.magnitude'])
+            self.plant.set_actuator_fault(
+                index, self.params[f'fault.actuator_{index}.mode'],
+                self.params[f'fault.actuator_{index}.magnitude'])
+
+    def on_force_command(self, msg):
+        """Hold the new force command; account the deadline and latency of its sample."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        command = force_command_from_msg(msg)
+        now = self.now_ns()
+        limit = self.params['force_limit']
+        self.command = (max(-limit, min(limit, command.force_1)),
+                        max(-limit, min(limit, command.force_2)))
+        self.command_input.arrived(now)
+        if stamp == self.sample_stamp_ns and not self.answered:
+            self.answered = True
+            self.latencies.append((now - stamp) * 1e-9)
+
+    def on_timer(self):
+        """Advance one period and publish the new sample."""
+        now = self.now_ns()
+        if self.last_tick_ns is not None:
+            self.jitters.append(abs((now - self.last_tick_ns) * 1e-9 - self.period))
+        self.last_tick_ns = now
+        if self.sample_stamp_ns is not None:
+            if self.answered:
+                self.deadline_hits += 1
+            else:
+                self.deadline_misses += 1
+        command = (0.0, 0.0) if self.command_input.check(now) else self.command
+        sample = self.plant.advance(command[0], command[1], self.period)
+        self.cycles += 1
+        self.sample_stamp_ns = now
+        self.answered = False
+        dropout = not (math.isfinite(sample.measured_rho_1)
+                       and math.isfinite(sample.measured_rho_2))
+        self.publish(self.state_publisher, actuator_reading_to_msg, ActuatorReading(
+            sample.measured_rho_1, sample.measured_rho_2, sample.measured_rho_1_dot,
+            sample.measured_rho_2_dot, sample.measured_force_1, sample.measured_force_2),
+            now, dropout)
+        j_1, j_2 = self.plant.geometry.jacobian(sample.gamma)
+        self.publish(self.truth_publisher, joint_reading_to_msg, JointReading(
+            sample.gamma, sample.gamma_dot, j_1 * sample.force_1 + j_2 * sample.force_2), now)
+
+    def diagnostic_report(self, now_ns):
+        """Report deadline hit rate, latency and jitter percentiles, and the command age."""
+        total = self.deadline_hits + self.deadline_misses
+        latencies, self.latencies = self.latencies, []
+        jitters, self.jitters = self.jitters, []
+        values = {'sim_time_s': self.plant.time,
+                  'deadline_hit_rate': self.deadline_hits / total if total else 0.0,
+                  'deadline_misses': self.deadline_misses}
+        self.deadline_hits = self.deadline_misses = 0
+        for name, data in (('latency', latencies), ('jitter', jitters)):
+            if data:
+                values.update({f'{name}_p50_ms': 1e3 * percentile(data, 50),
+                               f'{name}_p99_ms': 1e3 * percentile(data, 99),
+                               f'{name}_max_ms': 1e3 * max(data)})
+        age = self.command_input.age(now_ns)
+        values['command_age_s'] = 'never' if age is None else age
+        if self.command_input.check(now_ns):
+            return 'ERROR', 'valves centred (zero force): force command stale or never received', \
+                values
+        faults = [f'{name}={self.params[name]}' for name in self.params
+                  if name.startswith('fault.') and name.endswith('.mode')
+                  and self.params[name] != 'none']
+        if faults:
+            return 'WARN', 'injected faults: ' + ', '.join(faults), values
+        return 'OK', 'simulating', values
+
+
+def main(args=None):
+    """Run the hydraulic_plant node (ros2 run dualjoint_ros hydraulic_plant)."""
+    run(HydraulicPlantNode, args)
+
+
+if __name__ == '__main__':
+    main()

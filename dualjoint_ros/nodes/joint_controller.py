@@ -1,0 +1,172 @@
+"""
+joint_controller node: PD, robust-servomechanism PID (eq. 17) or H-infinity lead (eq. 22).
+
+joint/state (+ the latest joint/reference) -> joint/effort_command, computed on arrival of each
+joint/state, stamped with that sample's stamp.  The reference point is extrapolated to the
+sample's stamp with its velocity and acceleration, so a slower reference rate adds no lag.
+Watchdog: a stale joint/state or joint/reference gives zero torque (ERROR on /diagnostics);
+fresh input resets the controller state and control resumes.
+"""
+
+import math
+
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from dualjoint_ros.core.controllers import (
+    CONTROLLER_TYPES,
+    ControllerConfigError,
+    DEFAULT_OMEGA_A,
+    DEFAULT_PD_POLE,
+    DEFAULT_PID_POLE,
+    JointController,
+)
+from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.nodes.base import DualJointNode, INPUT_TIMEOUT, LOOP_QOS, run
+from msg_adapters import effort_to_msg, joint_reading_from_msg, reference_from_msg, stamp_to_ns
+
+MAX_EXTRAPOLATION = 0.05  # s: a reference older than this relative to the sample is held
+WATCHDOG_PERIOD = 0.01  # s: how often stale inputs are checked for
+NOMINAL_PERIOD = 0.002  # s: sample period assumed until two samples have arrived
+
+# ROS parameter name -> JointController setting.
+SETTINGS = {
+    'controller_type': 'controller_type',
+    'inertia_estimate': 'inertia_estimate',
+    'pd.pole': 'pd_pole',
+    'pid.pole': 'pid_pole',
+    'hinf.omega_a': 'omega_a',
+    'acceleration_feedforward': 'acceleration_feedforward',
+    'torque_limit': 'torque_limit',
+}
+
+
+def _controller_settings(params):
+    return {setting: params[name] for name, setting in SETTINGS.items()}
+
+
+class JointControllerNode(DualJointNode):
+    """Close the joint position loop with the selected law, live-tunable and bumpless."""
+
+    PARAMS = (
+        Param('controller_type', 'pid', 'Control law: PD baseline, PID of eq. (17) or '
+              'H-infinity lead of eq. (22); switching is bumpless', choices=CONTROLLER_TYPES),
+        Param('inertia_estimate', 0.71, 'Inertia estimate I_hat used by every law [paper]',
+              'kg m^2', low=0.001, high=100.0),
+        Param('pd.pole', DEFAULT_PD_POLE, 'PD baseline: double closed-loop pole at -p '
+              '[estimate]', 'rad/s', low=0.1, high=500.0),
+        Param('pid.pole', DEFAULT_PID_POLE, 'PID: triple closed-loop pole at -p (robust '
+              'servomechanism pole placement)', 'rad/s', low=0.1, high=500.0),
+        Param('hinf.omega_a', DEFAULT_OMEGA_A, 'H-infinity lead: weight corner omega_a of '
+              'eq. (20), b = 3 omega_a [paper]', 'rad/s', low=0.1, high=500.0),
+        Param('acceleration_feedforward', True, 'Add I_hat * desired acceleration (eq. 17)'),
+        Param('torque_limit', 40.0, 'Saturation of the commanded torque', 'N m',
+              low=0.01, high=10000.0),
+        INPUT_TIMEOUT,
+    )
+
+    def __init__(self, **kwargs):
+        """Declare parameters, then the effort publisher, the two inputs and the watchdog."""
+        super().__init__('joint_controller', **kwargs)
+        self.controller = JointController(
+            **_controller_settings(self.params), sample_period=NOMINAL_PERIOD)
+        self.state_input = self.make_watchdog()
+        self.reference_input = self.make_watchdog()
+        self.reference = None
+        self.reference_stamp_ns = 0
+        self.last_stamp_ns = None
+        self.safe = True
+        self.last_error = 0.0
+        self.error_square_sum = 0.0
+        self.error_count = 0
+        self.limit_hits = 0
+        self.publisher = self.create_publisher(JointState, 'joint/effort_command', LOOP_QOS)
+        self.subscribe(JointTrajectory, 'joint/reference', self.on_reference)
+        self.subscribe(JointState, 'joint/state', self.on_state)
+        self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
+
+    def validate_configuration(self, params):
+        """Refuse settings the controller refuses (it names the setting and its range)."""
+        try:
+            JointController(**_controller_settings(params), sample_period=NOMINAL_PERIOD)
+        except ControllerConfigError as error:
+            raise ParameterError(str(error)) from None
+
+    def apply_parameters(self, changed):
+        """Reconfigure the controller live; bumpless (see JointController)."""
+        settings = {SETTINGS[name]: self.params[name] for name in changed if name in SETTINGS}
+        if settings:
+            self.controller.configure(**settings)
+        self.state_input.set_timeout(self.params['input_timeout'])
+        self.reference_input.set_timeout(self.params['input_timeout'])
+
+    def on_reference(self, msg):
+        """Keep the latest reference point and its stamp."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.reference = reference_from_msg(msg)
+        self.reference_stamp_ns = stamp
+        self.reference_input.arrived(self.now_ns())
+
+    def on_state(self, msg):
+        """Compute and publish the torque answering one joint/state sample."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        reading = joint_reading_from_msg(msg)
+        now = self.now_ns()
+        self.state_input.arrived(now)
+        if self.reference_input.check(now):
+            self._go_safe(stamp)
+            return
+        if self.safe:
+            self.controller.reset()
+            self.safe = False
+            self.last_stamp_ns = None
+        dt = NOMINAL_PERIOD if self.last_stamp_ns is None else (stamp - self.last_stamp_ns) * 1e-9
+        self.last_stamp_ns = stamp
+        ahead = min(max((stamp - self.reference_stamp_ns) * 1e-9, 0.0), MAX_EXTRAPOLATION)
+        reference = self.reference.extrapolated(ahead)
+        output = self.controller.step(
+            reference.position, reference.velocity, reference.acceleration,
+            reading.gamma, reading.gamma_dot, dt)
+        self.cycles += 1
+        self.last_error = output.error
+        self.error_square_sum += output.error * output.error
+        self.error_count += 1
+        self.limit_hits += output.saturated
+        self.publish(self.publisher, effort_to_msg, output.torque, stamp)
+
+    def on_watchdog(self):
+        """Command zero torque while joint/state or joint/reference is stale."""
+        now = self.now_ns()
+        if self.state_input.check(now) or self.reference_input.check(now):
+            self._go_safe(now)
+
+    def _go_safe(self, stamp_ns):
+        self.safe = True
+        self.publish(self.publisher, effort_to_msg, 0.0, stamp_ns)
+
+    def diagnostic_report(self, now_ns):
+        """Report the tracking error, torque-limit hits and the input ages."""
+        rms = math.sqrt(self.error_square_sum / self.error_count) if self.error_count else 0.0
+        self.error_square_sum, self.error_count = 0.0, 0
+        ages = {name: watch.age(now_ns) for name, watch in (
+            ('state', self.state_input), ('reference', self.reference_input))}
+        values = {'controller_type': self.controller.controller_type,
+                  'tracking_error_rad': self.last_error, 'tracking_error_rms_rad': rms,
+                  'torque_limit_hits': self.limit_hits,
+                  **{f'{name}_input_age_s': 'never' if age is None else age
+                     for name, age in ages.items()}}
+        stale = [name for name, watch in (
+            ('joint/state', self.state_input), ('joint/reference', self.reference_input))
+            if watch.check(now_ns)]
+        if stale:
+            return 'ERROR', f'zero torque: {" and ".join(stale)} stale or never received', values
+        return 'OK', f'{self.controller.controller_type} tracking', values
+
+
+def main(args=None):
+    """Run the joint_controller node (ros2 run dualjoint_ros joint_controller)."""
+    run(JointControllerNode, args)
+
+
+if __name__ == '__main__':
+    main()

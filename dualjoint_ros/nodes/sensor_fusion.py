@@ -1,0 +1,149 @@
+"""
+sensor_fusion node: the joint angle from the two actuator lengths (eqs. 3-5), fault-tolerant.
+
+actuators/state -> joint/state, computed on arrival, with the stamp of the sample it answers.
+When both length sensors are faulty it publishes nothing (downstream watchdogs then go to their
+safe output) and reports ERROR.
+"""
+
+from sensor_msgs.msg import JointState
+
+from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.sensing import (
+    DEFAULT_VELOCITY_CUTOFF_HZ,
+    DEFAULT_VELOCITY_METHOD,
+    FilteredDifference,
+    SensingError,
+    SensorFaultMonitor,
+    velocity_from_length_rates,
+    VELOCITY_METHODS,
+)
+from dualjoint_ros.core.signals import JointReading
+from dualjoint_ros.nodes.base import (
+    DualJointNode,
+    geometry_from,
+    GEOMETRY_PARAMS,
+    INPUT_TIMEOUT,
+    LOOP_QOS,
+    run,
+)
+from msg_adapters import actuator_reading_from_msg, joint_reading_to_msg, stamp_to_ns
+
+MIN_MOMENT_ARM = 1e-3  # m/rad: below it one actuator's rate says nothing about gamma_dot
+
+
+def _monitor(params):
+    """Return the SensorFaultMonitor the parameters describe (ParameterError if refused)."""
+    try:
+        return SensorFaultMonitor(params['disagreement_threshold'], params['fault.detect_samples'],
+                                  params['fault.recover_samples'])
+    except SensingError as error:
+        raise ParameterError(str(error)) from None
+
+
+def _difference(params):
+    """Return the filtered finite difference the parameters describe."""
+    try:
+        return FilteredDifference(params['velocity_cutoff_hz'])
+    except SensingError as error:
+        raise ParameterError(str(error)) from None
+
+
+class SensorFusionNode(DualJointNode):
+    """Fuse the two length sensors into the joint angle, velocity and torque."""
+
+    PARAMS = GEOMETRY_PARAMS + (
+        Param('velocity_method', DEFAULT_VELOCITY_METHOD,
+              'Angular velocity from the actuator rates by least squares over eq. (5), or '
+              'from a filtered finite difference of the angle', choices=VELOCITY_METHODS),
+        Param('velocity_cutoff_hz', DEFAULT_VELOCITY_CUTOFF_HZ,
+              'Cutoff of the first-order filter of the finite difference', 'Hz',
+              low=0.1, high=1000.0),
+        Param('disagreement_threshold', 0.02,
+              'Disagreement of eqs. (3) and (4) above which a sensor is suspected', 'rad',
+              low=1e-5, high=1.0),
+        Param('fault.detect_samples', 5,
+              'Consecutive disagreeing samples before a sensor is declared faulty', 'samples',
+              low=1, high=10000),
+        Param('fault.recover_samples', 50,
+              'Consecutive agreeing samples before a faulty sensor is trusted again', 'samples',
+              low=1, high=100000),
+        INPUT_TIMEOUT,
+    )
+
+    def __init__(self, **kwargs):
+        """Declare parameters, then the joint/state publisher and actuators/state input."""
+        super().__init__('sensor_fusion', **kwargs)
+        self._configure(self.params)
+        self.input = self.make_watchdog()
+        self.last_result = None
+        self.last_stamp_ns = None
+        self.publisher = self.create_publisher(JointState, 'joint/state', LOOP_QOS)
+        self.subscribe(JointState, 'actuators/state', self.on_actuators)
+
+    def _configure(self, params):
+        self.geometry = geometry_from(params)
+        self.monitor = _monitor(params)
+        self.difference = _difference(params)
+
+    def validate_configuration(self, params):
+        """Refuse monitor or filter settings the core refuses."""
+        _monitor(params)
+        _difference(params)
+
+    def apply_parameters(self, changed):
+        """Rebuild the monitor or the filter when their settings change."""
+        if changed & {'disagreement_threshold', 'fault.detect_samples', 'fault.recover_samples'}:
+            self.monitor = _monitor(self.params)
+        if 'velocity_cutoff_hz' in changed:
+            self.difference = _difference(self.params)
+        self.input.set_timeout(self.params['input_timeout'])
+
+    def on_actuators(self, msg):
+        """Fuse one sample and publish joint/state with its stamp."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        reading = actuator_reading_from_msg(msg)
+        self.input.arrived(self.now_ns())
+        result = self.monitor.update(reading.rho_1, reading.rho_2, self.geometry)
+        self.last_result = result
+        dt = 0.0 if self.last_stamp_ns is None else (stamp - self.last_stamp_ns) * 1e-9
+        self.last_stamp_ns = stamp
+        if result.gamma is None:
+            return
+        gamma = result.gamma
+        j_1, j_2 = self.geometry.jacobian(gamma)
+        difference = self.difference.update(gamma, dt)
+        if self.params['velocity_method'] == 'filtered_difference':
+            gamma_dot = difference
+        elif result.healthy_1 and result.healthy_2:
+            gamma_dot = velocity_from_length_rates(j_1, j_2, reading.rho_1_dot, reading.rho_2_dot)
+        elif result.healthy_1 and abs(j_1) > MIN_MOMENT_ARM:
+            gamma_dot = reading.rho_1_dot / j_1
+        elif result.healthy_2 and abs(j_2) > MIN_MOMENT_ARM:
+            gamma_dot = reading.rho_2_dot / j_2
+        else:
+            gamma_dot = difference
+        torque = j_1 * reading.force_1 + j_2 * reading.force_2
+        self.cycles += 1
+        self.publish(self.publisher, joint_reading_to_msg,
+                     JointReading(gamma, gamma_dot, torque), stamp)
+
+    def diagnostic_report(self, now_ns):
+        """Report sensor health, the disagreement of eqs. (3)-(4) and the input age."""
+        age = self.input.age(now_ns)
+        values = {'input_age_s': age if age is not None else 'never'}
+        result = self.last_result
+        if self.input.check(now_ns):
+            return 'ERROR', 'no actuators/state input (stale or never received)', values
+        values.update(disagreement_rad=result.disagreement, sensor_1_healthy=result.healthy_1,
+                      sensor_2_healthy=result.healthy_2, source=result.source)
+        return result.status_level, result.reason or 'both length sensors healthy', values
+
+
+def main(args=None):
+    """Run the sensor_fusion node (ros2 run dualjoint_ros sensor_fusion)."""
+    run(SensorFusionNode, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,207 @@
+"""
+monitor: watch a running dualjoint_ros system, optionally start a reference profile, summarise.
+
+It subscribes to joint/true_state, joint/reference, actuators/force_command and /diagnostics,
+waits until the loop is closed, sets the reference generator's ``profile`` (through the
+parameter services, as ``ros2 param set`` does), records for ``--duration`` seconds while it
+prints progress, then prints and writes a summary: RMS and max tracking error, saturations,
+achieved loop rate, latency and deadline hits.  Used by the main job (scripts/demo).
+"""
+
+import argparse
+import csv
+from pathlib import Path
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from dualjoint_ros.nodes.base import LOOP_QOS
+from dualjoint_ros.tools.metrics import tracking_summary
+from msg_adapters import (
+    force_command_from_msg,
+    joint_reading_from_msg,
+    MessageError,
+    reference_from_msg,
+    stamp_to_ns,
+)
+
+MAX_EXTRAPOLATION = 0.05  # s, as the controller
+
+
+class LoopMonitor(Node):
+    """Record truth, reference, force commands and the latest diagnostics of every node."""
+
+    def __init__(self, **kwargs):
+        """Subscribe to the loop's evaluation topics."""
+        super().__init__('loop_monitor', **kwargs)
+        self.recording = False
+        self.reference = None
+        self.reference_stamp = 0
+        self.rows = []
+        self.force = (0.0, 0.0)
+        self.truth_count = 0
+        self.command_count = 0
+        self.diagnostics = {}
+        self.create_subscription(JointState, 'joint/true_state', self.on_truth, LOOP_QOS)
+        self.create_subscription(JointTrajectory, 'joint/reference', self.on_reference, LOOP_QOS)
+        self.create_subscription(
+            JointState, 'actuators/force_command', self.on_force, LOOP_QOS)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diagnostics, 50)
+
+    def on_reference(self, msg):
+        """Keep the latest reference point."""
+        try:
+            self.reference, self.reference_stamp = reference_from_msg(msg), stamp_to_ns(
+                msg.header.stamp)
+        except MessageError:
+            pass
+
+    def on_force(self, msg):
+        """Keep the latest force command."""
+        try:
+            command = force_command_from_msg(msg)
+        except MessageError:
+            return
+        self.force = (command.force_1, command.force_2)
+        self.command_count += 1
+
+    def on_truth(self, msg):
+        """Record one true sample against the reference at its stamp."""
+        try:
+            stamp = stamp_to_ns(msg.header.stamp)
+            truth = joint_reading_from_msg(msg)
+        except MessageError:
+            return
+        self.truth_count += 1
+        if not self.recording or self.reference is None:
+            return
+        ahead = min(max((stamp - self.reference_stamp) * 1e-9, 0.0), MAX_EXTRAPOLATION)
+        desired = self.reference.extrapolated(ahead).position
+        self.rows.append((stamp * 1e-9, desired, truth.gamma, desired - truth.gamma,
+                          self.force[0], self.force[1]))
+
+    def on_diagnostics(self, msg):
+        """Keep the latest key/values of every node."""
+        for status in msg.status:
+            self.diagnostics[status.name] = (
+                status.level, status.message, {kv.key: kv.value for kv in status.values})
+
+
+def _spin_for(executor, seconds, until=None):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and rclpy.ok():
+        executor.spin_once(timeout_sec=0.05)
+        if until is not None and until():
+            return True
+    return until is None
+
+
+def _set_profile(node, executor, target, profile):
+    client = AsyncParameterClient(node, target)
+    if not client.wait_for_services(timeout_sec=10.0):
+        raise RuntimeError(f'{target} parameter services not found')
+    future = client.set_parameters([Parameter('profile', value=profile)])
+    executor.spin_until_future_complete(future, timeout_sec=10.0)
+    result = future.result()
+    if result is None or not result.results[0].successful:
+        reason = 'timeout' if result is None else result.results[0].reason
+        raise RuntimeError(f'setting {target} profile={profile} failed: {reason}')
+
+
+def _diagnostic(monitor, suffix, key):
+    for name, (_, _, values) in monitor.diagnostics.items():
+        if name.endswith(suffix) and key in values:
+            return values[key]
+    return 'n/a'
+
+
+def summarize(monitor, duration):
+    """Return the summary lines of a finished recording."""
+    rows = monitor.rows
+    times = [r[0] - rows[0][0] for r in rows]
+    summary = tracking_summary(
+        times, [r[3] for r in rows], [r[4] for r in rows], [r[5] for r in rows], 510.0)
+    rate = len(rows) / duration
+    lines = [
+        '| figure | value |', '|---|---|',
+        f'| RMS tracking error | {1e3 * summary["rms_error_rad"]:.2f} mrad |',
+        f'| max tracking error | {1e3 * summary["max_error_rad"]:.2f} mrad |',
+        f'| peak commanded force | {summary["peak_force_n"]:.1f} N |',
+        f'| allocator saturations | '
+        f'{_diagnostic(monitor, "force_allocator", "saturation_count")} |',
+        f'| controller torque-limit hits | '
+        f'{_diagnostic(monitor, "joint_controller", "torque_limit_hits")} |',
+        f'| achieved loop rate (truth samples) | {rate:.1f} Hz |',
+        f'| plant deadline hit rate (last 1 s) | '
+        f'{_diagnostic(monitor, "hydraulic_plant", "deadline_hit_rate")} |',
+        f'| latency p50 / p99 (last 1 s) | '
+        f'{_diagnostic(monitor, "hydraulic_plant", "latency_p50_ms")} / '
+        f'{_diagnostic(monitor, "hydraulic_plant", "latency_p99_ms")} ms |',
+    ]
+    return summary, lines
+
+
+def main(argv=None):
+    """Run the monitor (see the module docstring); returns a process exit code."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--duration', type=float, default=11.0, help='recording time (s)')
+    parser.add_argument('--profile', default='demo', help="reference profile to start ('' "
+                        'leaves the reference as it is)')
+    parser.add_argument('--output-dir', default='run_output/demo')
+    parser.add_argument('--wait', type=float, default=60.0, help='time to wait for the loop')
+    args, ros_args = parser.parse_known_args(argv)
+    rclpy.init(args=ros_args)
+    monitor = LoopMonitor()
+    executor = SingleThreadedExecutor()
+    executor.add_node(monitor)
+    try:
+        print('waiting for the loop to close ...', flush=True)
+        if not _spin_for(executor, args.wait, lambda: monitor.command_count > 10
+                         and monitor.truth_count > 10 and monitor.reference is not None):
+            print('the loop did not close: no force commands, truth or reference seen',
+                  file=sys.stderr)
+            return 1
+        if args.profile:
+            _set_profile(monitor, executor, 'reference_generator', args.profile)
+            print(f'reference profile set to {args.profile!r}', flush=True)
+        monitor.recording = True
+        for second in range(int(round(args.duration))):
+            _spin_for(executor, 1.0)
+            if monitor.rows:
+                _, desired, gamma, error, f_1, f_2 = monitor.rows[-1]
+                print(f'  t={second + 1:3d} s  gamma_des={desired:+.4f}  gamma={gamma:+.4f} '
+                      f'rad  error={1e3 * error:+7.2f} mrad  f=({f_1:+6.1f}, {f_2:+6.1f}) N',
+                      flush=True)
+        monitor.recording = False
+        if not monitor.rows:
+            print('no samples recorded', file=sys.stderr)
+            return 1
+        _, lines = summarize(monitor, args.duration)
+        output = Path(args.output_dir)
+        output.mkdir(parents=True, exist_ok=True)
+        (output / 'summary.md').write_text('\n'.join(lines) + '\n')
+        with open(output / 'samples.csv', 'w', newline='') as stream:
+            writer = csv.writer(stream)
+            writer.writerow(['time_s', 'gamma_des_rad', 'gamma_rad', 'error_rad',
+                             'force_command_1_n', 'force_command_2_n'])
+            writer.writerows(monitor.rows)
+        print('\n'.join(lines))
+        print(f'summary and samples written to {output}/')
+        return 0
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        monitor.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""
+parameter_table: print the README's parameter tables from the nodes' own declarations.
+
+``python -m dualjoint_ros.tools.parameter_table`` prints Markdown; the README holds its output
+between the ``parameters:begin`` / ``parameters:end`` markers, and a test keeps them equal.
+"""
+
+import math
+
+from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
+from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
+from dualjoint_ros.nodes.joint_controller import JointControllerNode
+from dualjoint_ros.nodes.reference_generator import ReferenceGeneratorNode
+from dualjoint_ros.nodes.sensor_fusion import SensorFusionNode
+
+NODES = {
+    'hydraulic_plant': HydraulicPlantNode,
+    'sensor_fusion': SensorFusionNode,
+    'joint_controller': JointControllerNode,
+    'force_allocator': ForceAllocatorNode,
+    'reference_generator': ReferenceGeneratorNode,
+}
+
+
+def _default(value):
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        return f'{value:.6g}' if value != math.pi / 2 else '1.5708 (pi/2)'
+    return str(value)
+
+
+def markdown():
+    """Return one Markdown table per node: name, unit, allowed values, default, live."""
+    parts = []
+    for node_name, node_class in NODES.items():
+        parts += [f'#### {node_name}', '',
+                  '| parameter | unit | allowed | default | live | description |',
+                  '|---|---|---|---|---|---|']
+        for param in node_class.PARAMS:
+            parts.append(
+                f'| `{param.name}` | {param.unit or "-"} | {param.allowed()} | '
+                f'{_default(param.default)} | {"no" if param.read_only else "yes"} | '
+                f'{param.description} |')
+        parts.append('')
+    return '\n'.join(parts)
+
+
+def main():
+    """Print the tables."""
+    print(markdown())
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,79 @@
+#!/usr/bin/env bash
+# Start the whole dualjoint_ros system, each node its own process, in the background.
+#
+#   scripts/start_system.sh [--params-file FILE]... [--namespace NS] [--log-dir DIR]
+#                           [--nodes "hydraulic_plant sensor_fusion ..."]
+#
+# One log per node in the log directory (default run_output/logs) and their PIDs in
+# <log dir>/pids.  Ctrl-C or SIGTERM stops every node (SIGINT, then SIGKILL after 5 s) and
+# leaves no process behind.  Uses `ros2 run` where the ros2 command exists, the installed
+# executables (found through the ament index, as ros2 run finds them) otherwise.
+set -u
+
+nodes='hydraulic_plant sensor_fusion joint_controller force_allocator reference_generator'
+log_dir=run_output/logs
+ros_args=()
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --params-file) ros_args+=(--params-file "$2"); shift 2 ;;
+    --namespace) ros_args+=(-r "__ns:=$2"); shift 2 ;;
+    --log-dir) log_dir=$2; shift 2 ;;
+    --nodes) nodes=$2; shift 2 ;;
+    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    *) echo "start_system.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+  esac
+done
+
+if command -v ros2 >/dev/null 2>&1; then
+  launch_prefix=(ros2 run dualjoint_ros)
+else
+  prefix=$(python3 -c \
+    'from ament_index_python.packages import get_package_prefix; print(get_package_prefix("dualjoint_ros"))') \
+    || { echo 'start_system.sh: dualjoint_ros is not built or not sourced' >&2; exit 1; }
+  launch_prefix=("$prefix/lib/dualjoint_ros/")
+fi
+
+mkdir -p "$log_dir"
+: > "$log_dir/pids"
+pids=()
+for node in $nodes; do
+  if [ ${#launch_prefix[@]} -eq 1 ]; then
+    command=("${launch_prefix[0]}$node")
+  else
+    command=("${launch_prefix[@]}" "$node")
+  fi
+  # setsid: each node leads its own process group, so stopping it stops whatever it spawned.
+  setsid "${command[@]}" --ros-args "${ros_args[@]}" > "$log_dir/$node.log" 2>&1 &
+  pids+=($!)
+  echo "$node $!" >> "$log_dir/pids"
+done
+echo "started: $nodes (logs and pids in $log_dir)"
+
+stop() {
+  trap '' INT TERM
+  for pid in "${pids[@]}"; do kill -INT -- "-$pid" 2>/dev/null; done
+  for _ in $(seq 50); do
+    alive=0
+    for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
+    [ $alive -eq 0 ] && break
+    sleep 0.1
+  done
+  for pid in "${pids[@]}"; do kill -KILL -- "-$pid" 2>/dev/null; done
+  wait 2>/dev/null
+  echo 'stopped all nodes'
+  exit 0
+}
+trap stop INT TERM
+
+while :; do
+  wait -n -p ended "${pids[@]}" 2>/dev/null
+  status=$?
+  [ -z "${ended:-}" ] && break
+  name=$(awk -v pid="$ended" '$2 == pid {print $1}' "$log_dir/pids")
+  echo "node $name (pid $ended) exited with code $status; see $log_dir/$name.log" >&2
+  remaining=()
+  for pid in "${pids[@]}"; do [ "$pid" != "$ended" ] && remaining+=("$pid"); done
+  pids=("${remaining[@]}")
+  [ ${#pids[@]} -eq 0 ] && break
+  ended=
+done

@@ -1,0 +1,272 @@
+"""Tests of the hydraulic force-loop models and the bandwidth helper."""
+
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from dualjoint_ros.core.hydraulics import (
+    FORCE_MODELS,
+    HydraulicsError,
+    make_force_loop,
+    measure_bandwidth,
+    measure_gain,
+    RateLimitedForceLoop,
+    ValveChamberForceLoop,
+)
+
+
+def _bandwidth(model, amplitude, **options):
+    return measure_bandwidth(lambda: make_force_loop(model, **options), amplitude)
+
+
+def _valve_rhs(loop, command, velocity):
+    """Right-hand side of the Merritt model, written here from physics.md."""
+    tau_v = 1.0 / (2.0 * math.pi * 250.0)
+    capacitance = 4.0 * 2.0e8 / 1.0e-4
+
+    def rhs(_t, state):
+        spool, pressure = state
+        u = min(max(4.8e-3 * (command - 2.0e-4 * pressure), -1.0), 1.0)
+        arg = 1.0 - math.copysign(1.0, spool) * pressure / 4.0e6
+        flow = 6.1e-5 * spool * math.sqrt(max(arg, 0.0))
+        return [(u - spool) / tau_v,
+                capacitance * (flow - loop.leakage * pressure - 2.0e-4 * velocity)]
+
+    return rhs
+
+
+# --------------------------------------------------------------------------------------------
+# Bandwidth against the paper's figures (section 2) and physics.md
+
+
+@pytest.mark.parametrize(('amplitude', 'expected', 'tolerance'), [
+    (20.0, 100.0, 15.0),
+    (300.0, 79.0, 10.0),
+    (510.0, 50.0, 10.0),
+])
+def test_valve_chamber_bandwidth_falls_with_amplitude_as_the_paper_says(
+        amplitude, expected, tolerance):
+    assert _bandwidth('valve_chamber', amplitude) == pytest.approx(expected, abs=tolerance)
+
+
+@pytest.mark.parametrize(('amplitude', 'expected', 'tolerance'), [
+    (20.0, 100.0, 2.0),
+    (200.0, 100.0, 2.0),
+    (300.0, 80.0, 6.0),
+    (400.0, 63.0, 5.0),
+    (510.0, 50.0, 4.0),
+])
+def test_rate_limited_bandwidth_matches_physics_notes(amplitude, expected, tolerance):
+    assert _bandwidth('rate_limited', amplitude) == pytest.approx(expected, abs=tolerance)
+
+
+def test_bandwidth_is_monotonic_in_amplitude_for_both_models():
+    for model in FORCE_MODELS:
+        values = [_bandwidth(model, a) for a in (20.0, 300.0, 400.0, 510.0)]
+        assert values == sorted(values, reverse=True), (model, values)
+        assert values[0] - values[-1] > 40.0
+
+
+def test_valve_chamber_small_signal_bandwidth_matches_linearised_closed_loop():
+    loop = ValveChamberForceLoop()
+    capacitance = 4.0 * loop.bulk_modulus / loop.total_volume
+
+    def closed_loop_gain(omega):
+        s = 1j * omega
+        plant = (loop.piston_area * capacitance * loop.max_flow
+                 / ((loop.spool_time_constant * s + 1.0) * (s + capacitance * loop.leakage)))
+        open_loop = loop.force_gain * plant
+        return abs(open_loop / (1.0 + open_loop))
+
+    omega = brentq(lambda w: closed_loop_gain(w) - 1.0 / math.sqrt(2.0), 50.0, 5000.0)
+    expected_hz = omega / (2.0 * math.pi)
+    measured = measure_bandwidth(ValveChamberForceLoop, 2.0, tol_hz=0.05)
+    assert measured == pytest.approx(expected_hz, rel=0.01)
+    assert expected_hz == pytest.approx(99.0, abs=1.0)
+
+
+def test_rate_limited_small_signal_gain_is_the_first_order_lag():
+    for frequency in (20.0, 100.0, 180.0):
+        gain = measure_gain(RateLimitedForceLoop, 10.0, frequency)
+        expected = 1.0 / math.hypot(1.0, frequency / 100.0)
+        assert gain == pytest.approx(expected, rel=2e-3)
+
+
+def test_coarse_valve_substep_changes_the_bandwidth_little():
+    fine = _bandwidth('valve_chamber', 20.0)
+    coarse = measure_bandwidth(lambda: ValveChamberForceLoop(max_substep=2e-4), 20.0, dt=2e-4)
+    assert coarse == pytest.approx(fine, rel=0.02)
+
+
+# --------------------------------------------------------------------------------------------
+# Valve-chamber dynamics against an independent solver and closed forms
+
+
+@pytest.mark.parametrize(('command', 'velocity'), [(100.0, 0.0), (400.0, 0.02), (-300.0, -0.05)])
+def test_valve_chamber_matches_an_independent_ode_solution(command, velocity):
+    loop = ValveChamberForceLoop()
+    times = np.arange(1, 31) * 1e-3
+    reference = solve_ivp(_valve_rhs(loop, command, velocity), (0.0, times[-1]), [0.0, 0.0],
+                          t_eval=times, rtol=1e-10, atol=[1e-12, 1e-3], max_step=1e-5)
+    simulated = [loop.step(command, velocity, 1e-3) for _ in times]
+    assert np.max(np.abs(np.array(simulated) - 2.0e-4 * reference.y[1])) < 0.3
+
+
+def test_valve_chamber_static_force_error_is_the_leakage_closed_form():
+    loop = ValveChamberForceLoop()
+    for _ in range(200):
+        loop.step(100.0, 0.0, 1e-3)
+
+    def balance(force):
+        pressure = force / loop.piston_area
+        spool = loop.force_gain * (100.0 - force)
+        flow = loop.max_flow * spool * math.sqrt(1.0 - pressure / loop.supply_pressure)
+        return flow - loop.leakage * pressure
+
+    expected = brentq(balance, 90.0, 100.0)
+    assert loop.force == pytest.approx(expected, abs=1e-6)
+    assert 99.7 < loop.force < 100.0
+
+
+def test_moving_piston_leaves_the_force_error_of_the_flow_balance():
+    loop = ValveChamberForceLoop()
+    velocity = 0.01
+    for _ in range(300):
+        loop.step(0.0, velocity, 1e-3)
+
+    def balance(force):
+        pressure = force / loop.piston_area
+        spool = -loop.force_gain * force  # > 0 when the force is negative
+        flow = loop.max_flow * spool * math.sqrt(1.0 - pressure / loop.supply_pressure)
+        return flow - loop.leakage * pressure - loop.piston_area * velocity
+
+    expected = brentq(balance, -20.0, 0.0)
+    assert loop.force == pytest.approx(expected, abs=1e-6)
+    assert expected == pytest.approx(-loop.piston_area * velocity
+                                     / (loop.max_flow * loop.force_gain), rel=0.01)
+
+
+def test_max_force_rate_closed_form():
+    loop = ValveChamberForceLoop()
+    assert loop.stall_force == pytest.approx(800.0)
+    assert loop.max_force_rate() == pytest.approx(4 * 2e8 * 2e-4 * 6.1e-5 / 1e-4)
+    assert loop.max_force_rate(600.0) == pytest.approx(loop.max_force_rate() * 0.5)
+    assert loop.max_force_rate(900.0) == 0.0
+
+
+def test_valve_chamber_large_step_is_slew_limited():
+    loop = ValveChamberForceLoop()
+    forces = [loop.step(500.0, 0.0, 1e-4) for _ in range(200)]
+    rates = np.diff(forces) / 1e-4
+    assert np.max(rates) <= loop.max_force_rate() * 1.001
+    assert loop.spool_position == pytest.approx(
+        loop.force_gain * (500.0 - loop.force), abs=0.01)
+
+
+# --------------------------------------------------------------------------------------------
+# Rate-limited model closed forms
+
+
+def test_rate_limited_small_step_is_the_exact_lag_response():
+    loop = RateLimitedForceLoop()
+    tau = 1.0 / (2.0 * math.pi * 100.0)
+    for index in range(1, 51):
+        force = loop.step(10.0, 0.0, 2e-4)
+        assert force == pytest.approx(10.0 * (1.0 - math.exp(-index * 2e-4 / tau)), rel=1e-9)
+
+
+def test_rate_limited_large_step_never_exceeds_the_rate_limit():
+    loop = RateLimitedForceLoop()
+    forces = [0.0] + [loop.step(500.0, 0.3, 1e-4) for _ in range(300)]
+    rates = np.diff(forces) / 1e-4
+    assert np.max(rates) == pytest.approx(9.3e4, rel=1e-9)
+    assert forces[-1] == pytest.approx(500.0, abs=1e-4)
+
+
+# --------------------------------------------------------------------------------------------
+# Saturation, interface and validation
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_force_saturates_at_the_limit_even_when_the_piston_is_pushed(model):
+    loop = make_force_loop(model)
+    forces = [loop.step(2000.0, -0.3, 1e-3) for _ in range(100)]
+    assert max(forces) <= 510.0
+    assert forces[-1] == pytest.approx(510.0, abs=3.0)
+    forces = [loop.step(-2000.0, 0.3, 1e-3) for _ in range(100)]
+    assert min(forces) >= -510.0
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.floats(-3000.0, 3000.0), st.floats(-0.5, 0.5),
+                          st.floats(0.0, 5e-3)), min_size=1, max_size=20),
+       st.sampled_from(FORCE_MODELS))
+def test_any_input_sequence_keeps_the_force_finite_and_bounded(inputs, model):
+    loop = make_force_loop(model)
+    for command, velocity, dt in inputs:
+        force = loop.step(command, velocity, dt)
+        assert math.isfinite(force)
+        assert abs(force) <= 510.0
+        assert force == loop.force
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_zero_dt_returns_the_current_force_and_reset_returns_to_rest(model):
+    loop = make_force_loop(model)
+    force = loop.step(200.0, 0.0, 5e-3)
+    assert force > 100.0
+    assert loop.step(-500.0, 0.0, 0.0) == force
+    loop.reset()
+    assert loop.force == 0.0
+    assert loop.step(0.0, 0.0, 1e-3) == 0.0
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+@pytest.mark.parametrize(('args', 'match'), [
+    ((math.nan, 0.0, 1e-3), 'force_command must be finite'),
+    ((0.0, math.inf, 1e-3), 'piston_velocity must be finite'),
+    ((0.0, 0.0, -1e-3), r'dt must be >= 0'),
+    (('1', 0.0, 1e-3), 'force_command must be a number'),
+])
+def test_step_rejects_bad_inputs(model, args, match):
+    with pytest.raises(HydraulicsError, match=match):
+        make_force_loop(model).step(*args)
+
+
+@pytest.mark.parametrize(('model', 'options', 'match'), [
+    ('valve_chamber', {'bulk_modulus': 0.0}, 'bulk_modulus must be > 0'),
+    ('valve_chamber', {'leakage': -1e-13}, 'leakage must be >= 0'),
+    ('valve_chamber', {'force_limit': math.nan}, 'force_limit must be finite'),
+    ('valve_chamber', {'max_substep': 1e-3}, 'max_substep must be <= the spool time constant'),
+    ('rate_limited', {'rate_limit': -1.0}, 'rate_limit must be > 0'),
+    ('rate_limited', {'bandwidth_hz': True}, 'bandwidth_hz must be a number'),
+])
+def test_constructors_reject_bad_parameters(model, options, match):
+    with pytest.raises(HydraulicsError, match=match):
+        make_force_loop(model, **options)
+
+
+def test_factory_names_the_model_and_the_allowed_values():
+    with pytest.raises(ValueError, match=r"force model must be one of \('valve_chamber', "
+                                         r"'rate_limited'\), got 'servo'"):
+        make_force_loop('servo')
+    assert isinstance(make_force_loop('rate_limited', force_limit=300.0), RateLimitedForceLoop)
+    assert make_force_loop('valve_chamber', force_limit=300.0).force_limit == 300.0
+
+
+def test_bandwidth_helper_validates_and_reports_missing_crossings():
+    with pytest.raises(HydraulicsError, match='no -3 dB crossing below f_max'):
+        measure_bandwidth(RateLimitedForceLoop, 20.0, f_min=10.0, f_max=50.0)
+    with pytest.raises(HydraulicsError, match='already above the -3 dB frequency'):
+        measure_bandwidth(RateLimitedForceLoop, 20.0, f_min=200.0)
+    with pytest.raises(HydraulicsError, match='f_max must be > f_min'):
+        measure_bandwidth(RateLimitedForceLoop, 20.0, f_min=50.0, f_max=20.0)
+    with pytest.raises(HydraulicsError, match='measure_periods must be an integer >= 1'):
+        measure_gain(RateLimitedForceLoop, 20.0, 50.0, measure_periods=0)
+    with pytest.raises(HydraulicsError, match='amplitude must be > 0'):
+        measure_gain(RateLimitedForceLoop, 0.0, 50.0)

@@ -1,0 +1,450 @@
+"""Tests of redundant sensing (eqs. 3-5), velocity estimation and sensor fault monitoring."""
+
+import math
+import re
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+import numpy as np
+import pytest
+
+from dualjoint_ros.core import sensing
+from dualjoint_ros.core.geometry import Geometry
+from dualjoint_ros.core.sensing import (
+    angle_from_one_sensor,
+    estimate_angle,
+    FilteredDifference,
+    SensingError,
+    SensorFaultMonitor,
+    SensorRangeError,
+    velocity_from_length_rates,
+)
+
+GEOMETRY = Geometry()
+PSI = GEOMETRY.psi
+K, K_MAX = GEOMETRY.length_limits
+FS = 500.0
+DT = 1.0 / FS
+LENGTH_NOISE = 1e-5
+QUANTUM = 1e-6
+RATE_NOISE = 1e-3
+
+
+def sine(t):
+    """Return the test trajectory gamma(t) = 0.785 + 0.3 sin(2 pi t) and its rate."""
+    w = 2.0 * math.pi
+    return 0.785 + 0.3 * np.sin(w * t), 0.3 * w * np.cos(w * t)
+
+
+def noisy_lengths(gammas, rng):
+    """Return (n, 2) lengths with the plant's noise (1e-5 m) and quantisation (1e-6 m)."""
+    exact = np.array([GEOMETRY.lengths(g) for g in gammas])
+    return np.round((exact + rng.normal(0.0, LENGTH_NOISE, exact.shape)) / QUANTUM) * QUANTUM
+
+
+# ---------------------------------------------------------------- estimate_angle (eqs. 3-4)
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(PSI - math.pi + 0.01, math.pi - 0.01))
+def test_round_trip_over_the_range_of_motion(gamma):
+    rho_1, rho_2 = GEOMETRY.lengths(gamma)
+    estimate = estimate_angle(GEOMETRY, rho_1, rho_2)
+    assert abs(estimate.gamma - gamma) < 1e-9
+    assert estimate.source == ('rho_1' if rho_1 > rho_2 else 'rho_2')
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.01, PSI - 0.01))
+def test_both_equations_agree_inside_the_load_sharing_range(gamma):
+    estimate = estimate_angle(GEOMETRY, *GEOMETRY.lengths(gamma))
+    assert abs(estimate.gamma_from_rho_1 - gamma) < 1e-6
+    assert abs(estimate.gamma_from_rho_2 - gamma) < 1e-6
+    assert estimate.disagreement == pytest.approx(
+        abs(estimate.gamma_from_rho_1 - estimate.gamma_from_rho_2), abs=0.0)
+    assert estimate.disagreement < 2e-6
+
+
+def test_single_equations_are_principal_branches_outside_the_range():
+    gamma = -0.2  # eq. (3) cannot see the sign: it gives |gamma|
+    estimate = estimate_angle(GEOMETRY, *GEOMETRY.lengths(gamma))
+    assert estimate.gamma == pytest.approx(gamma, abs=1e-12)
+    assert estimate.source == 'rho_2'
+    assert estimate.gamma_from_rho_1 == pytest.approx(0.2, abs=1e-12)
+    assert estimate.disagreement == pytest.approx(0.4, abs=1e-12)
+
+
+def test_dead_centres_are_exact():
+    assert estimate_angle(GEOMETRY, K, GEOMETRY.lengths(0.0)[1]).gamma == pytest.approx(
+        0.0, abs=1e-7)
+    assert estimate_angle(GEOMETRY, GEOMETRY.lengths(PSI)[0], K).gamma == pytest.approx(
+        PSI, abs=1e-7)
+
+
+def test_selection_rule_beats_each_equation_under_equal_noise():
+    rng = np.random.default_rng(20240611)
+    gammas = rng.uniform(math.radians(5.0), math.radians(85.0), 20000)
+    exact = np.array([GEOMETRY.lengths(g) for g in gammas])
+    noisy = exact + rng.normal(0.0, LENGTH_NOISE, exact.shape)
+    estimates = [estimate_angle(GEOMETRY, a, b) for a, b in noisy]
+    errors = np.array([(e.gamma, e.gamma_from_rho_1, e.gamma_from_rho_2) for e in estimates])
+    errors -= gammas[:, None]
+    rms_rule, rms_3, rms_4 = np.sqrt(np.mean(errors ** 2, axis=0))
+    print(f'\nangle RMS, noise 1e-5 m, gamma in (5, 85) deg: rule {rms_rule:.3e} rad, '
+          f'eq. (3) only {rms_3:.3e} rad, eq. (4) only {rms_4:.3e} rad')
+    assert rms_rule < rms_3
+    assert rms_rule < rms_4
+    # Both single equations suffer near their dead centres; the rule avoids both.
+    assert rms_rule < 0.5 * min(rms_3, rms_4)
+
+
+# ---------------------------------------------------------------- single-sensor fallback
+
+@pytest.mark.parametrize('gamma, previous', [
+    (-0.03, -0.02), (0.03, 0.02), (-0.3, -0.29), (0.5, 0.49), (1.2, 1.21)])
+def test_sensor_1_alone_resolves_the_sign_from_the_previous_angle(gamma, previous):
+    rho_1 = GEOMETRY.lengths(gamma)[0]
+    assert angle_from_one_sensor(GEOMETRY, 1, rho_1, previous) == pytest.approx(gamma, abs=1e-9)
+    # The other branch is returned when the history points to it.
+    assert angle_from_one_sensor(GEOMETRY, 1, rho_1, -previous) == pytest.approx(
+        -gamma, abs=1e-9)
+
+
+@pytest.mark.parametrize('gamma, previous', [
+    (PSI + 0.03, PSI + 0.02), (PSI - 0.03, PSI - 0.02), (0.3, 0.31), (PSI + 0.4, PSI + 0.39)])
+def test_sensor_2_alone_resolves_the_sign_from_the_previous_angle(gamma, previous):
+    rho_2 = GEOMETRY.lengths(gamma)[1]
+    assert angle_from_one_sensor(GEOMETRY, 2, rho_2, previous) == pytest.approx(gamma, abs=1e-9)
+    assert angle_from_one_sensor(GEOMETRY, 2, rho_2, 2 * PSI - previous) == pytest.approx(
+        2 * PSI - gamma, abs=1e-9)
+
+
+def test_single_sensor_input_errors():
+    with pytest.raises(SensingError, match='sensor must be 1 or 2'):
+        angle_from_one_sensor(GEOMETRY, 3, 0.22, 0.5)
+    with pytest.raises(SensingError, match='sensor must be 1 or 2'):
+        angle_from_one_sensor(GEOMETRY, True, 0.22, 0.5)
+    with pytest.raises(SensingError, match='previous_gamma must be finite'):
+        angle_from_one_sensor(GEOMETRY, 1, 0.22, math.nan)
+    with pytest.raises(SensorRangeError, match='rho_2 = 0.4 m is too long'):
+        angle_from_one_sensor(GEOMETRY, 2, 0.4, 0.5)
+    with pytest.raises(SensingError, match='geometry must be a Geometry'):
+        angle_from_one_sensor(None, 1, 0.22, 0.5)
+
+
+# ---------------------------------------------------------------- typed length errors
+
+@pytest.mark.parametrize('rho_1, rho_2, pattern', [
+    (math.nan, 0.22, r'rho_1 non-finite \(nan\)'),
+    (0.22, math.inf, r'rho_2 non-finite \(inf\)'),
+    (0.22, -math.inf, r'rho_2 non-finite \(-inf\)'),
+    (0.3002, 0.22, r'rho_1 = 0.3002 m is too long: above the allowed range \[0.2, 0.3\] m'),
+    (0.22, 0.1998, r'rho_2 = 0.1998 m is too short: below the allowed range \[0.2, 0.3\] m'),
+    ('abc', 0.22, r'rho_1 must be a number'),
+])
+def test_length_errors_name_the_sensor_value_and_range(rho_1, rho_2, pattern):
+    with pytest.raises(SensorRangeError, match=pattern):
+        estimate_angle(GEOMETRY, rho_1, rho_2)
+
+
+def test_lengths_within_the_tolerance_are_clamped():
+    assert sensing.LENGTH_TOLERANCE == 1e-4
+    rho_2 = GEOMETRY.lengths(0.0)[1]
+    estimate = estimate_angle(GEOMETRY, K - 0.9e-4, rho_2)
+    assert estimate.gamma_from_rho_1 == pytest.approx(0.0, abs=1e-7)  # acos(1 - 1 ulp)
+    estimate = estimate_angle(GEOMETRY, K_MAX + 0.9e-4, GEOMETRY.lengths(math.pi)[1])
+    assert estimate.gamma == pytest.approx(math.pi, abs=1e-12)
+    assert math.isfinite(estimate.gamma_from_rho_2)
+
+
+# ---------------------------------------------------------------- velocity
+
+def test_length_rates_exact_for_consistent_rates():
+    for gamma in (0.1, 0.785, 1.4, -0.3):
+        j_1, j_2 = GEOMETRY.jacobian(gamma)
+        assert velocity_from_length_rates(j_1, j_2, 1.7 * j_1, 1.7 * j_2) == pytest.approx(
+            1.7, rel=1e-12)
+
+
+def test_length_rates_is_the_least_squares_solution():
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        j = rng.normal(0.0, 0.05, 2)
+        rates = rng.normal(0.0, 0.1, 2)
+        expected = np.linalg.lstsq(j.reshape(2, 1), rates, rcond=None)[0][0]
+        assert velocity_from_length_rates(j[0], j[1], rates[0], rates[1]) == pytest.approx(
+            expected, rel=1e-10, abs=1e-14)
+
+
+def test_length_rates_errors():
+    with pytest.raises(SensingError, match=r'\|J\|\^2'):
+        velocity_from_length_rates(0.0, 0.0, 0.1, 0.1)
+    with pytest.raises(SensingError, match='finite inputs'):
+        velocity_from_length_rates(0.03, -0.04, math.nan, 0.1)
+
+
+def test_filtered_difference_matches_the_first_order_closed_form():
+    cutoff, rate = 20.0, 0.7
+    filt = FilteredDifference(cutoff)
+    assert filt.update(0.3, DT) == 0.0  # first sample only initialises
+    for n in range(1, 200):
+        value = filt.update(0.3 + rate * n * DT, DT)
+        assert value == pytest.approx(rate * (1.0 - math.exp(-2 * math.pi * cutoff * n * DT)),
+                                      rel=1e-9)
+
+
+def test_filtered_difference_bad_steps_do_not_corrupt_state():
+    filt = FilteredDifference(50.0)
+    filt.reset(0.0)
+    for n in range(1, 100):
+        filt.update(0.5 * n * DT, DT)
+    last = filt.velocity
+    for gamma, dt in ((1.0, 0.0), (1.0, -DT), (1.0, math.nan), (math.nan, DT), (math.inf, DT)):
+        assert filt.update(gamma, dt) == last
+    # The sequence continues as though the bad samples never happened.
+    assert filt.update(0.5 * 100 * DT, DT) == pytest.approx(0.5, rel=1e-6)
+    filt.reset()
+    assert filt.velocity == 0.0
+    assert filt.update(2.0, DT) == 0.0
+
+
+@pytest.mark.parametrize('cutoff', [0.0, -1.0, math.nan, math.inf, True, '10'])
+def test_filtered_difference_validates_cutoff(cutoff):
+    with pytest.raises(SensingError, match='cutoff_hz'):
+        FilteredDifference(cutoff)
+
+
+def test_velocity_methods_under_plant_noise():
+    rng = np.random.default_rng(5)
+    t = np.arange(0.0, 3.0, DT)
+    gamma, gamma_dot = sine(t)
+    lengths = noisy_lengths(gamma, rng)
+    exact_j = np.array([GEOMETRY.jacobian(g) for g in gamma])
+    rates = exact_j * gamma_dot[:, None] + rng.normal(0.0, RATE_NOISE, exact_j.shape)
+    estimated = np.array([estimate_angle(GEOMETRY, a, b).gamma for a, b in lengths])
+    settled = t >= 0.5
+    least_squares = np.array([
+        velocity_from_length_rates(*GEOMETRY.jacobian(g), a, b)
+        for g, (a, b) in zip(estimated, rates, strict=True)])
+    rms_ls = math.sqrt(np.mean((least_squares - gamma_dot)[settled] ** 2))
+    rms_fd = {}
+    for cutoff in (10.0, 20.0, 30.0, 40.0, 60.0):
+        filt = FilteredDifference(cutoff)
+        filt.reset(estimated[0])
+        velocity = np.array([filt.update(g, DT) for g in estimated])
+        rms_fd[cutoff] = math.sqrt(np.mean((velocity - gamma_dot)[settled] ** 2))
+    print(f'\nvelocity RMS at 500 Hz: length rates (eq. 5 LS) {rms_ls:.4f} rad/s; filtered '
+          'difference ' + ', '.join(f'{c:g} Hz {v:.4f}' for c, v in rms_fd.items()))
+    best_cutoff = min(rms_fd, key=rms_fd.get)
+    winner = 'length_rates' if rms_ls < rms_fd[best_cutoff] else 'filtered_difference'
+    assert winner == 'length_rates'
+    assert sensing.DEFAULT_VELOCITY_METHOD == winner
+    assert sensing.DEFAULT_VELOCITY_METHOD in sensing.VELOCITY_METHODS
+    assert rms_fd[sensing.DEFAULT_VELOCITY_CUTOFF_HZ] <= 1.05 * rms_fd[best_cutoff]
+
+
+# ---------------------------------------------------------------- SensorFaultMonitor
+
+def run_monitor(lengths, monitor=None):
+    monitor = monitor or SensorFaultMonitor()
+    return [monitor.update(a, b, GEOMETRY) for a, b in lengths]
+
+
+def first_run_start(mask, run):
+    """Return the first index starting ``run`` consecutive True values in mask."""
+    count = 0
+    for i, value in enumerate(mask):
+        count = count + 1 if value else 0
+        if count == run:
+            return i - run + 1
+    raise AssertionError('no such run')
+
+
+def trajectory(seconds=2.0, seed=0):
+    t = np.arange(0.0, seconds, DT)
+    gamma, _ = sine(t)
+    return t, gamma, noisy_lengths(gamma, np.random.default_rng(seed))
+
+
+def detection_index(results, sensor):
+    healthy = 'healthy_%d' % sensor
+    return next(i for i, r in enumerate(results) if not getattr(r, healthy))
+
+
+def test_no_false_alarm_on_healthy_noisy_sensors():
+    _, gamma, lengths = trajectory(4.0)
+    results = run_monitor(lengths)
+    assert all(r.status_level == 'OK' and r.healthy_1 and r.healthy_2 for r in results)
+    errors = [abs(r.gamma - g) for r, g in zip(results, gamma, strict=True)]
+    worst = max(r.disagreement for r in results)
+    print(f'\nhealthy: max angle error {max(errors):.2e} rad, max disagreement {worst:.2e} rad')
+    assert max(errors) < 2e-3
+    assert worst < 0.25 * 0.02
+
+
+@pytest.mark.parametrize('centre', [0.0, PSI])
+def test_no_false_alarm_across_a_dead_centre(centre):
+    t = np.arange(0.0, 2.0, DT)
+    gamma = centre + 0.4 * np.sin(2 * math.pi * t)  # through the dead centre and beyond
+    lengths = noisy_lengths(gamma, np.random.default_rng(3))
+    results = run_monitor(lengths)
+    assert all(r.status_level == 'OK' for r in results)
+    assert max(abs(r.gamma - g) for r, g in zip(results, gamma, strict=True)) < 2e-3
+    # Without the sensitivity floor the ill-conditioned sensor's noise trips the check.
+    unguarded = run_monitor(lengths, SensorFaultMonitor(min_sensitivity=0.0))
+    assert any(r.status_level != 'OK' for r in unguarded)
+
+
+@pytest.mark.parametrize('sensor', [1, 2])
+@pytest.mark.parametrize('t_fault', [0.1, 0.6])  # sensor 1 selected at 0.1 s, sensor 2 at 0.6
+def test_bias_is_detected_attributed_and_bounded(sensor, t_fault):
+    t, gamma, lengths = trajectory()
+    k0 = int(round(t_fault * FS))
+    j = GEOMETRY.jacobian(gamma[k0])[sensor - 1]
+    lengths[k0:, sensor - 1] += 0.05 * j  # angle from this sensor shifted by +0.05 rad
+    results = run_monitor(lengths)
+    assert all(r.status_level == 'OK' for r in results[:k0])
+    assert all(r.status_level == 'WARN' and r.healthy_1 and r.healthy_2
+               for r in results[k0:k0 + 4])
+    assert detection_index(results, sensor) == k0 + 4
+    other = 3 - sensor
+    detected = results[k0 + 4]
+    assert getattr(detected, 'healthy_%d' % other)
+    assert detected.source == 'rho_%d' % other
+    match = re.fullmatch(
+        rf'rho_{sensor} disagrees with rho_{other} by (0\.\d{{3}}) rad > 0\.02 for 5 samples; '
+        rf'rho_{sensor} off prediction by (0\.\d{{3}}) rad; angle from rho_{other} alone',
+        detected.reason)
+    assert match, detected.reason
+    # 0.05 rad at the onset; the length bias maps to a slightly different angle 4 samples on.
+    assert float(match.group(1)) == pytest.approx(0.05, abs=0.005)
+    assert float(match.group(2)) == pytest.approx(0.05, abs=0.005)
+    after = results[k0 + 4:]
+    assert all(r.status_level == 'WARN' and not getattr(r, 'healthy_%d' % sensor)
+               for r in after)
+    worst = max(abs(r.gamma - g) for r, g in zip(after, gamma[k0 + 4:], strict=True))
+    print(f'\nbias on rho_{sensor} at {t_fault} s: angle error while faulty {worst:.2e} rad')
+    assert worst < 3e-3
+
+
+@pytest.mark.parametrize('sensor', [1, 2])
+@pytest.mark.parametrize('t_fault', [0.1, 0.6])
+def test_stuck_sensor_is_detected_and_attributed(sensor, t_fault):
+    t, gamma, lengths = trajectory()
+    k0 = int(round(t_fault * FS))
+    lengths[k0:, sensor - 1] = lengths[k0, sensor - 1]
+    results = run_monitor(lengths)
+    # Independent disagreement: each sensor's angle on its branch nearest the true angle.
+    truth = [abs(angle_from_one_sensor(GEOMETRY, 1, a, g)
+                 - angle_from_one_sensor(GEOMETRY, 2, b, g)) > 0.02
+             for (a, b), g in zip(lengths, gamma, strict=True)]
+    onset = first_run_start(truth, 5)
+    assert onset > k0
+    assert detection_index(results, sensor) == onset + 4
+    assert getattr(results[onset + 4], 'healthy_%d' % (3 - sensor))
+    assert 'frozen at' in results[onset + 4].reason
+    after = results[onset + 4:]
+    worst = max(abs(r.gamma - g) for r, g in zip(after, gamma[onset + 4:], strict=True))
+    print(f'\nrho_{sensor} stuck at {t_fault} s: detected {onset + 4 - k0} samples after '
+          f'sticking, angle error while faulty {worst:.2e} rad')
+    assert worst < 3e-3
+
+
+@pytest.mark.parametrize('sensor', [1, 2])
+def test_dropout_switches_at_once_and_recovers_with_hysteresis(sensor):
+    t, gamma, lengths = trajectory()
+    k0, k1 = 200, 300
+    lengths[k0:k1, sensor - 1] = math.nan
+    k_glitch = k1 + 30  # one bad sample inside the recovery window restarts it
+    lengths[k_glitch, sensor - 1] += 0.05 * GEOMETRY.jacobian(gamma[k_glitch])[sensor - 1]
+    results = run_monitor(lengths)
+    healthy = 'healthy_%d' % sensor
+    assert all(getattr(r, healthy) for r in results[:k0])
+    assert not getattr(results[k0], healthy)
+    assert results[k0].reason.startswith(f'rho_{sensor} non-finite (nan)')
+    assert results[k0].disagreement == math.inf
+    assert results[k0].source == 'rho_%d' % (3 - sensor)
+    recovered = next(i for i in range(k0, len(results)) if getattr(results[i], healthy))
+    assert recovered == k_glitch + 50  # 50 clean samples after the glitch
+    assert results[recovered].status_level == 'OK'
+    assert 'recovered' in results[recovered].reason
+    assert all(r.status_level == 'OK' for r in results[recovered:])
+    worst = max(abs(r.gamma - g) for r, g in zip(results, gamma, strict=True))
+    print(f'\nrho_{sensor} dropout: max angle error over the run {worst:.2e} rad')
+    assert worst < 3e-3
+
+
+def test_out_of_range_reading_is_a_fault_at_once():
+    _, _, lengths = trajectory(0.5)
+    lengths[100, 0] = 0.35
+    results = run_monitor(lengths)
+    assert not results[100].healthy_1 and results[100].healthy_2
+    assert results[100].reason.startswith('rho_1 = 0.35 m is too long')
+
+
+def test_both_non_finite_is_error_then_recovers():
+    _, gamma, lengths = trajectory(1.0)
+    lengths[100:110] = math.nan
+    results = run_monitor(lengths)
+    assert all(r.status_level == 'ERROR' and r.gamma is None for r in results[100:159])
+    assert 'rho_1 non-finite (nan); ' in results[100].reason
+    assert 'rho_2 non-finite (nan)' in results[100].reason
+    assert results[159].status_level == 'OK'
+    assert abs(results[159].gamma - gamma[159]) < 2e-3
+
+
+def test_both_off_prediction_is_error():
+    _, gamma, lengths = trajectory(1.0)
+    k0 = 150
+    j_1, j_2 = GEOMETRY.jacobian(gamma[k0])
+    lengths[k0:, 0] += 0.05 * j_1
+    lengths[k0:, 1] -= 0.05 * j_2
+    results = run_monitor(lengths)
+    assert results[k0 + 3].status_level == 'WARN'
+    assert results[k0 + 4].status_level == 'ERROR'
+    assert results[k0 + 4].gamma is None
+    assert 'both off prediction' in results[k0 + 4].reason
+    assert all(r.status_level == 'ERROR' for r in results[k0 + 4:])
+
+
+def test_healthy_sensor_failing_while_other_is_faulty_is_error():
+    _, _, lengths = trajectory(1.0)
+    lengths[100:, 1] = math.nan
+    lengths[200:, 0] = math.inf
+    results = run_monitor(lengths)
+    assert results[199].status_level == 'WARN' and results[199].gamma is not None
+    assert results[200].status_level == 'ERROR' and results[200].gamma is None
+    assert results[200].reason.startswith('rho_1 non-finite (inf)')
+    assert 'rho_2 non-finite (nan)' in results[200].reason
+
+
+def test_fault_without_history_is_error():
+    _, gamma, lengths = trajectory(0.2)
+    lengths[:, 0] += 0.05 * GEOMETRY.jacobian(gamma[0])[0]
+    results = run_monitor(lengths)
+    assert results[4].status_level == 'ERROR'
+    assert 'no history' in results[4].reason
+
+
+def test_update_never_raises_on_garbage():
+    monitor = SensorFaultMonitor()
+    for rho_1, rho_2 in ((None, 0.22), ('x', 'y'), (math.nan, math.inf), (1e308, -1e308)):
+        result = monitor.update(rho_1, rho_2, GEOMETRY)
+        assert result.gamma is None or math.isfinite(result.gamma)
+    result = SensorFaultMonitor().update(0.22, 0.22, None)
+    assert result.status_level == 'ERROR' and 'geometry' in result.reason
+
+
+@pytest.mark.parametrize('kwargs, pattern', [
+    ({'disagreement_threshold': 0.0}, 'disagreement_threshold'),
+    ({'disagreement_threshold': math.nan}, 'disagreement_threshold'),
+    ({'disagreement_threshold': True}, 'disagreement_threshold'),
+    ({'detect_samples': 0}, 'detect_samples must be an integer >= 1'),
+    ({'detect_samples': 2.5}, 'detect_samples'),
+    ({'recover_samples': False}, 'recover_samples'),
+    ({'recover_samples': -3}, 'recover_samples must be an integer >= 1'),
+    ({'min_sensitivity': -1e-3}, 'min_sensitivity must be a finite number >= 0 m/rad'),
+    ({'min_sensitivity': math.inf}, 'min_sensitivity'),
+])
+def test_monitor_validates_parameters(kwargs, pattern):
+    with pytest.raises(SensingError, match=pattern):
+        SensorFaultMonitor(**kwargs)
