@@ -12,7 +12,9 @@ EXECUTABLES = {
     'joint_controller': 'dualjoint_ros.nodes.joint_controller:main',
     'force_allocator': 'dualjoint_ros.nodes.force_allocator:main',
     'reference_generator': 'dualjoint_ros.nodes.reference_generator:main',
+    'system': 'dualjoint_ros.nodes.system:main',
     'design_report': 'dualjoint_ros.tools.design_report:main',
+    'monitor': 'dualjoint_ros.tools.monitor:main',
 }
 
 setup(

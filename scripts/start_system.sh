@@ -24,26 +24,18 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-if command -v ros2 >/dev/null 2>&1; then
-  launch_prefix=(ros2 run dualjoint_ros)
-else
-  prefix=$(python3 -c \
-    'from ament_index_python.packages import get_package_prefix; print(get_package_prefix("dualjoint_ros"))') \
-    || { echo 'start_system.sh: dualjoint_ros is not built or not sourced' >&2; exit 1; }
-  launch_prefix=("$prefix/lib/dualjoint_ros/")
-fi
+# shellcheck disable=SC1091
+source "$(dirname "$0")/dualjoint_run.sh"
 
 mkdir -p "$log_dir"
 : > "$log_dir/pids"
 pids=()
 for node in $nodes; do
-  if [ ${#launch_prefix[@]} -eq 1 ]; then
-    command=("${launch_prefix[0]}$node")
-  else
-    command=("${launch_prefix[@]}" "$node")
-  fi
-  # setsid: each node leads its own process group, so stopping it stops whatever it spawned.
-  setsid "${command[@]}" --ros-args "${ros_args[@]}" > "$log_dir/$node.log" 2>&1 &
+  # Its own process group (set -m), so stopping it stops whatever it spawned
+  # (ros2 run starts the node as a child).
+  set -m
+  dualjoint_run "$node" --ros-args "${ros_args[@]}" > "$log_dir/$node.log" 2>&1 &
+  set +m
   pids+=($!)
   echo "$node $!" >> "$log_dir/pids"
 done

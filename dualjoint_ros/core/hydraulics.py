@@ -81,7 +81,14 @@ class ValveChamberForceLoop:
     - spool: tau_v x_v' = sat(u) - x_v, tau_v = 1 / (2 pi 250 Hz), u normalised to [-1, 1];
     - valve flow: Q_L = Q_max x_v sqrt((P_s - sgn(x_v) P_L) / P_s), argument guarded >= 0;
     - load pressure: (V_t / (4 beta_e)) P_L' = Q_L - C_tp P_L - A x_p';
-    - inner force loop: u = K_p (F_desired - F), F = A P_L.
+    - inner force loop: u = K_p (F_desired - F) + c_v A x_p' / Q_max, F = A P_L.
+
+    The second term of the force loop is the usual load-flow (velocity) feedforward of a
+    hydraulic force controller **[estimate]**: it opens the valve for the flow the moving piston
+    displaces, so that the actuator behaves as the force source the paper describes.  With
+    c_v = 1 (``velocity_compensation``) it cancels the motion-induced force error at zero load
+    pressure; with c_v = 0 the loop leaves a force error of about A x_p' / (Q_max K_p) = 683 N
+    per m/s of piston speed.  A blocked piston (the bandwidth test) does not see the term.
 
     All values are **[estimate]**s and constructor parameters: beta_e = 0.2 GPa,
     V_t = 1e-4 m^3, A = 2e-4 m^2, P_s = 4 MPa (stall force 800 N), Q_max = 6.1e-5 m^3/s,
@@ -94,13 +101,13 @@ class ValveChamberForceLoop:
     Integration: Heun's method (explicit RK2) on (x_v, P_L), with the command and the piston
     velocity held over the call and internal substeps of at most ``max_substep``
     (default 5e-5 s, i.e. 12.7 substeps per spool time constant; the closed loop's poles near
-    860 rad/s give h |s| < 0.05).  With the piston moving, the loop leaves a force error of
-    about A x_p' / (Q_max K_p) = 683 N per m/s: the closed force loop has a finite impedance.
+    860 rad/s give h |s| < 0.05).
     """
 
     def __init__(self, bulk_modulus=2.0e8, total_volume=1.0e-4, piston_area=2.0e-4,
                  supply_pressure=4.0e6, max_flow=6.1e-5, force_gain=4.8e-3, leakage=1.0e-13,
-                 spool_bandwidth_hz=250.0, force_limit=510.0, max_substep=5.0e-5):
+                 spool_bandwidth_hz=250.0, force_limit=510.0, max_substep=5.0e-5,
+                 velocity_compensation=1.0):
         """Validate the parameters (SI units) and start from rest: x_v = 0, P_L = 0."""
         self.bulk_modulus = _positive('bulk_modulus', bulk_modulus)
         self.total_volume = _positive('total_volume', total_volume)
@@ -114,6 +121,7 @@ class ValveChamberForceLoop:
         self.spool_bandwidth_hz = _positive('spool_bandwidth_hz', spool_bandwidth_hz)
         self.force_limit = _positive('force_limit', force_limit)
         self.max_substep = _positive('max_substep', max_substep)
+        self.velocity_compensation = _number('velocity_compensation', velocity_compensation)
         self.spool_time_constant = 1.0 / (2.0 * math.pi * self.spool_bandwidth_hz)
         if self.max_substep > self.spool_time_constant:
             raise HydraulicsError(
@@ -121,6 +129,7 @@ class ValveChamberForceLoop:
                 f'{self.spool_time_constant:.3g} s for a stable integration, '
                 f'got {max_substep!r}')
         self._capacitance_gain = 4.0 * self.bulk_modulus / self.total_volume
+        self._flow_feedforward = self.velocity_compensation / self.max_flow
         self._pressure_limit = min(self.supply_pressure, self.force_limit / self.piston_area)
         self._spool = 0.0
         self._pressure = 0.0
@@ -177,7 +186,8 @@ class ValveChamberForceLoop:
     def _rates(self, spool, pressure, command, displacement_flow):
         """Return (x_v', P_L') for the given state (the model's right-hand side)."""
         area = self.piston_area
-        u = self.force_gain * (command - area * pressure)
+        u = self.force_gain * (command - area * pressure) + (
+            self._flow_feedforward * displacement_flow)
         if u > 1.0:
             u = 1.0
         elif u < -1.0:

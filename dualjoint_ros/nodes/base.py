@@ -82,11 +82,12 @@ def _descriptor(param):
 class DualJointNode(Node):
     """Base class: declared, validated, live parameters; drop accounting; /diagnostics at 1 Hz."""
 
+    NODE_NAME = ''
     PARAMS = ()
 
-    def __init__(self, node_name, **kwargs):
+    def __init__(self, node_name=None, **kwargs):
         """Declare and validate every parameter, then start diagnostics."""
-        super().__init__(node_name, **kwargs)
+        super().__init__(node_name or self.NODE_NAME, **kwargs)
         self._specs = {param.name: param for param in self.PARAMS}
         for param in self.PARAMS:
             self.declare_parameter(param.name, param.default, _descriptor(param))
@@ -217,13 +218,22 @@ def spin(nodes):
         rclpy.try_shutdown()
 
 
-def run(node_class, args=None):
-    """Entry point of one node executable: init, build (refusing bad parameters), spin."""
+def run(node_classes, args=None):
+    """
+    Entry point of an executable: init, build the node(s), refusing bad parameters, and spin.
+
+    One class per executable; several for the composed runner, all on one executor.
+    """
     rclpy.init(args=args)
+    nodes = []
     try:
-        node = node_class()
+        for node_class in node_classes:
+            nodes.append(node_class())
     except (ParameterError, ParameterException) as error:
-        print(f'{node_class.__name__}: invalid parameter: {error}', file=sys.stderr)
+        name = node_classes[len(nodes)].__name__
+        print(f'{name}: invalid parameter: {error}', file=sys.stderr)
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
         sys.exit(1)
-    spin([node])
+    spin(nodes)

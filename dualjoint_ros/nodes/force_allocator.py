@@ -29,6 +29,7 @@ FAILED_ACTUATOR_CHOICES = ('none', 'actuator_1', 'actuator_2')
 class ForceAllocatorNode(DualJointNode):
     """Split the commanded joint torque between the two actuators."""
 
+    NODE_NAME = 'force_allocator'
     PARAMS = GEOMETRY_PARAMS + (
         Param('mode', 'two_norm', 'Allocation: minimum 2-norm (eq. 8), minimum infinity-norm '
               '(eq. 9), blend of the two, or 2-norm plus null-space preload (eq. 10)',
@@ -46,7 +47,7 @@ class ForceAllocatorNode(DualJointNode):
 
     def __init__(self, **kwargs):
         """Declare parameters, then the force publisher, the two inputs and the watchdog."""
-        super().__init__('force_allocator', **kwargs)
+        super().__init__(**kwargs)
         self.geometry = geometry_from(self.params)
         self.state_input = self.make_watchdog()
         self.command_input = self.make_watchdog()
@@ -144,7 +145,7 @@ class ForceAllocatorNode(DualJointNode):
 
 def main(args=None):
     """Run the force_allocator node (ros2 run dualjoint_ros force_allocator)."""
-    run(ForceAllocatorNode, args)
+    run([ForceAllocatorNode], args)
 
 
 if __name__ == '__main__':

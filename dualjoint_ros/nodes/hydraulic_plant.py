@@ -1,12 +1,16 @@
 """
 hydraulic_plant node: the simulated joint, its load and two force-controlled hydraulic actuators.
 
-Every 1 / ``rate_hz`` s it advances the simulation one period with the latest force command
-held, then publishes the sensor readings on actuators/state and the truth on joint/true_state,
+Every 1 / ``rate_hz`` s it advances the simulation with the latest force command held, then
+publishes the sensor readings on actuators/state and the truth on joint/true_state,
 both stamped with the sample time.  A force command answers the sample whose stamp it carries:
 the plant counts deadline hits (answered before the next sample) and the sensor-to-actuation
 latency.  Watchdog: a force command older than ``input_timeout`` is replaced by zero force
 (valves centred), ERROR on /diagnostics, until fresh commands arrive.
+
+Like hardware, the simulated joint lives in real time: each tick advances it by the time that
+really elapsed since the previous tick (at most MAX_CATCH_UP periods), so a late timer delays
+the samples but never slows the physics down against the reference.
 """
 
 import math
@@ -55,6 +59,8 @@ FAULT_PARAMS = tuple(
               'Fraction of the command reached, for the fraction fault', '', low=0.0, high=1.0),
     ))
 
+MAX_CATCH_UP = 5  # periods: a longer stall (a debugger, a suspended process) is not replayed
+
 # Plant parameters applied live to the running simulation, which keeps its state.
 LIVE_PLANT = ('inertia', 'viscous_friction', 'coulomb_friction')
 
@@ -88,6 +94,7 @@ def _disturbance(params):
 class HydraulicPlantNode(DualJointNode):
     """Simulate the joint at a fixed rate and serve its sensors like hardware."""
 
+    NODE_NAME = 'hydraulic_plant'
     PARAMS = GEOMETRY_PARAMS + (
         Param('rate_hz', 500.0, 'Sample rate of the plant, the rate of the whole loop', 'Hz',
               low=10.0, high=5000.0, read_only=True),
@@ -125,7 +132,7 @@ class HydraulicPlantNode(DualJointNode):
 
     def __init__(self, **kwargs):
         """Declare parameters, build the plant, then the publishers, input and timer."""
-        super().__init__('hydraulic_plant', **kwargs)
+        super().__init__(**kwargs)
         self.plant = _plant(self.params)
         self._apply_faults()
         self.period = 1.0 / self.params['rate_hz']
@@ -183,8 +190,11 @@ class HydraulicPlantNode(DualJointNode):
     def on_timer(self):
         """Advance one period and publish the new sample."""
         now = self.now_ns()
+        elapsed = self.period
         if self.last_tick_ns is not None:
-            self.jitters.append(abs((now - self.last_tick_ns) * 1e-9 - self.period))
+            elapsed = (now - self.last_tick_ns) * 1e-9
+            self.jitters.append(abs(elapsed - self.period))
+            elapsed = min(max(elapsed, 0.0), MAX_CATCH_UP * self.period)
         self.last_tick_ns = now
         if self.sample_stamp_ns is not None:
             if self.answered:
@@ -192,7 +202,8 @@ class HydraulicPlantNode(DualJointNode):
             else:
                 self.deadline_misses += 1
         command = (0.0, 0.0) if self.command_input.check(now) else self.command
-        sample = self.plant.advance(command[0], command[1], self.period)
+        sample = self.plant.advance(command[0], command[1], elapsed) if elapsed > 0.0 \
+            else self.plant.last_sample
         self.cycles += 1
         self.sample_stamp_ns = now
         self.answered = False
@@ -235,7 +246,7 @@ class HydraulicPlantNode(DualJointNode):
 
 def main(args=None):
     """Run the hydraulic_plant node (ros2 run dualjoint_ros hydraulic_plant)."""
-    run(HydraulicPlantNode, args)
+    run([HydraulicPlantNode], args)
 
 
 if __name__ == '__main__':

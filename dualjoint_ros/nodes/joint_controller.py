@@ -13,7 +13,7 @@ import math
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from dualjoint_ros.core.controllers import (
+from dualjoint_ros.core.control_law import (
     CONTROLLER_TYPES,
     ControllerConfigError,
     DEFAULT_OMEGA_A,
@@ -48,6 +48,7 @@ def _controller_settings(params):
 class JointControllerNode(DualJointNode):
     """Close the joint position loop with the selected law, live-tunable and bumpless."""
 
+    NODE_NAME = 'joint_controller'
     PARAMS = (
         Param('controller_type', 'pid', 'Control law: PD baseline, PID of eq. (17) or '
               'H-infinity lead of eq. (22); switching is bumpless', choices=CONTROLLER_TYPES),
@@ -67,7 +68,7 @@ class JointControllerNode(DualJointNode):
 
     def __init__(self, **kwargs):
         """Declare parameters, then the effort publisher, the two inputs and the watchdog."""
-        super().__init__('joint_controller', **kwargs)
+        super().__init__(**kwargs)
         self.controller = JointController(
             **_controller_settings(self.params), sample_period=NOMINAL_PERIOD)
         self.state_input = self.make_watchdog()
@@ -165,7 +166,7 @@ class JointControllerNode(DualJointNode):
 
 def main(args=None):
     """Run the joint_controller node (ros2 run dualjoint_ros joint_controller)."""
-    run(JointControllerNode, args)
+    run([JointControllerNode], args)
 
 
 if __name__ == '__main__':

@@ -33,6 +33,7 @@ def _profile(params):
 class ReferenceGeneratorNode(DualJointNode):
     """Publish the reference profile at a fixed rate."""
 
+    NODE_NAME = 'reference_generator'
     PARAMS = (
         Param('profile', 'hold', 'hold at offset; step of amplitude; sine of amplitude about '
               'offset; smooth_move (minimum jerk) from offset to offset + amplitude; demo: '
@@ -49,7 +50,7 @@ class ReferenceGeneratorNode(DualJointNode):
 
     def __init__(self, **kwargs):
         """Declare parameters, then the publisher and the publication timer."""
-        super().__init__('reference_generator', **kwargs)
+        super().__init__(**kwargs)
         self.profile = _profile(self.params)
         self.start_ns = self.now_ns()
         self.last_point = None
@@ -84,7 +85,7 @@ class ReferenceGeneratorNode(DualJointNode):
 
 def main(args=None):
     """Run the reference_generator node (ros2 run dualjoint_ros reference_generator)."""
-    run(ReferenceGeneratorNode, args)
+    run([ReferenceGeneratorNode], args)
 
 
 if __name__ == '__main__':

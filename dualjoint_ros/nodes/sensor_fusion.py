@@ -52,6 +52,7 @@ def _difference(params):
 class SensorFusionNode(DualJointNode):
     """Fuse the two length sensors into the joint angle, velocity and torque."""
 
+    NODE_NAME = 'sensor_fusion'
     PARAMS = GEOMETRY_PARAMS + (
         Param('velocity_method', DEFAULT_VELOCITY_METHOD,
               'Angular velocity from the actuator rates by least squares over eq. (5), or '
@@ -73,7 +74,7 @@ class SensorFusionNode(DualJointNode):
 
     def __init__(self, **kwargs):
         """Declare parameters, then the joint/state publisher and actuators/state input."""
-        super().__init__('sensor_fusion', **kwargs)
+        super().__init__(**kwargs)
         self._configure(self.params)
         self.input = self.make_watchdog()
         self.last_result = None
@@ -142,7 +143,7 @@ class SensorFusionNode(DualJointNode):
 
 def main(args=None):
     """Run the sensor_fusion node (ros2 run dualjoint_ros sensor_fusion)."""
-    run(SensorFusionNode, args)
+    run([SensorFusionNode], args)
 
 
 if __name__ == '__main__':

@@ -16,17 +16,19 @@ import sys
 
 import numpy as np
 
-from dualjoint_ros.core.controllers import (
+from dualjoint_ros.core.control_design import (
     actuator_lag,
-    DEFAULT_OMEGA_A,
-    DEFAULT_PD_POLE,
-    DEFAULT_PID_POLE,
     hinf_lead_design,
     hinf_weight,
     loop_margins,
     pd_design,
     pid_design,
     plant_model,
+)
+from dualjoint_ros.core.control_law import (
+    DEFAULT_OMEGA_A,
+    DEFAULT_PD_POLE,
+    DEFAULT_PID_POLE,
 )
 
 __all__ = [

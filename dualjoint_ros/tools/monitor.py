@@ -14,7 +14,7 @@ from pathlib import Path
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -34,6 +34,8 @@ from msg_adapters import (
 )
 
 MAX_EXTRAPOLATION = 0.05  # s, as the controller
+NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
+         'reference_generator')
 
 
 class LoopMonitor(Node):
@@ -47,8 +49,6 @@ class LoopMonitor(Node):
         self.reference_stamp = 0
         self.rows = []
         self.force = (0.0, 0.0)
-        self.truth_count = 0
-        self.command_count = 0
         self.diagnostics = {}
         self.create_subscription(JointState, 'joint/true_state', self.on_truth, LOOP_QOS)
         self.create_subscription(JointTrajectory, 'joint/reference', self.on_reference, LOOP_QOS)
@@ -71,7 +71,6 @@ class LoopMonitor(Node):
         except MessageError:
             return
         self.force = (command.force_1, command.force_2)
-        self.command_count += 1
 
     def on_truth(self, msg):
         """Record one true sample against the reference at its stamp."""
@@ -80,13 +79,18 @@ class LoopMonitor(Node):
             truth = joint_reading_from_msg(msg)
         except MessageError:
             return
-        self.truth_count += 1
         if not self.recording or self.reference is None:
             return
         ahead = min(max((stamp - self.reference_stamp) * 1e-9, 0.0), MAX_EXTRAPOLATION)
         desired = self.reference.extrapolated(ahead).position
         self.rows.append((stamp * 1e-9, desired, truth.gamma, desired - truth.gamma,
                           self.force[0], self.force[1]))
+
+    def all_nodes_ok(self):
+        """Return True once every node of this namespace has reported OK on /diagnostics."""
+        namespace = self.get_namespace().rstrip('/')
+        return all(self.diagnostics.get(f'{namespace}/{name}', (None,))[0] == DiagnosticStatus.OK
+                   for name in NODES)
 
     def on_diagnostics(self, msg):
         """Keep the latest key/values of every node."""
@@ -164,9 +168,9 @@ def main(argv=None):
     executor.add_node(monitor)
     try:
         print('waiting for the loop to close ...', flush=True)
-        if not _spin_for(executor, args.wait, lambda: monitor.command_count > 10
-                         and monitor.truth_count > 10 and monitor.reference is not None):
-            print('the loop did not close: no force commands, truth or reference seen',
+        if not _spin_for(executor, args.wait, monitor.all_nodes_ok):
+            states = {name: level for name, (level, _, _) in monitor.diagnostics.items()}
+            print(f'the loop did not close within {args.wait} s; diagnostics levels: {states}',
                   file=sys.stderr)
             return 1
         if args.profile:

@@ -7,19 +7,7 @@ between the ``parameters:begin`` / ``parameters:end`` markers, and a test keeps 
 
 import math
 
-from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
-from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
-from dualjoint_ros.nodes.joint_controller import JointControllerNode
-from dualjoint_ros.nodes.reference_generator import ReferenceGeneratorNode
-from dualjoint_ros.nodes.sensor_fusion import SensorFusionNode
-
-NODES = {
-    'hydraulic_plant': HydraulicPlantNode,
-    'sensor_fusion': SensorFusionNode,
-    'joint_controller': JointControllerNode,
-    'force_allocator': ForceAllocatorNode,
-    'reference_generator': ReferenceGeneratorNode,
-}
+from dualjoint_ros.nodes.system import NODE_CLASSES
 
 
 def _default(value):
@@ -33,8 +21,8 @@ def _default(value):
 def markdown():
     """Return one Markdown table per node: name, unit, allowed values, default, live."""
     parts = []
-    for node_name, node_class in NODES.items():
-        parts += [f'#### {node_name}', '',
+    for node_class in NODE_CLASSES:
+        parts += [f'#### {node_class.NODE_NAME}', '',
                   '| parameter | unit | allowed | default | live | description |',
                   '|---|---|---|---|---|---|']
         for param in node_class.PARAMS:

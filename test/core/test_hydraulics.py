@@ -24,20 +24,47 @@ def _bandwidth(model, amplitude, **options):
     return measure_bandwidth(lambda: make_force_loop(model, **options), amplitude)
 
 
-def _valve_rhs(loop, command, velocity):
-    """Right-hand side of the Merritt model, written here from physics.md."""
+def _valve_rhs(loop, command, velocity, compensation):
+    """Right-hand side of the Merritt model (physics.md) plus the class's load-flow feedforward."""
     tau_v = 1.0 / (2.0 * math.pi * 250.0)
     capacitance = 4.0 * 2.0e8 / 1.0e-4
+    feedforward = compensation * 2.0e-4 * velocity / 6.1e-5
 
     def rhs(_t, state):
         spool, pressure = state
-        u = min(max(4.8e-3 * (command - 2.0e-4 * pressure), -1.0), 1.0)
+        u = min(max(4.8e-3 * (command - 2.0e-4 * pressure) + feedforward, -1.0), 1.0)
         arg = 1.0 - math.copysign(1.0, spool) * pressure / 4.0e6
         flow = 6.1e-5 * spool * math.sqrt(max(arg, 0.0))
         return [(u - spool) / tau_v,
                 capacitance * (flow - loop.leakage * pressure - 2.0e-4 * velocity)]
 
     return rhs
+
+
+def _flow_balance_force(command, velocity, compensation):
+    """
+    Return the steady force of the valve model at a constant piston velocity.
+
+    It is the root of Q_max x_v sqrt(1 - sgn(x_v) P_L / P_s) = C_tp P_L + A x_p' with
+    x_v = sat(K_p (F_desired - F) + c_v A x_p' / Q_max) and F = A P_L (physics.md values).
+    """
+    area, max_flow, gain, supply, leakage = 2.0e-4, 6.1e-5, 4.8e-3, 4.0e6, 1.0e-13
+
+    def balance(force):
+        pressure = force / area
+        spool = gain * (command - force) + compensation * area * velocity / max_flow
+        spool = min(max(spool, -1.0), 1.0)
+        arg = 1.0 - math.copysign(1.0, spool) * pressure / supply
+        return max_flow * spool * math.sqrt(arg) - leakage * pressure - area * velocity
+
+    return brentq(balance, -510.0, 510.0, xtol=1e-12)
+
+
+def _settled_force(command, velocity, compensation, seconds=0.3):
+    loop = ValveChamberForceLoop(velocity_compensation=compensation)
+    for _ in range(round(seconds / 1e-3)):
+        loop.step(command, velocity, 1e-3)
+    return loop.force
 
 
 # --------------------------------------------------------------------------------------------
@@ -107,14 +134,31 @@ def test_coarse_valve_substep_changes_the_bandwidth_little():
 # Valve-chamber dynamics against an independent solver and closed forms
 
 
-@pytest.mark.parametrize(('command', 'velocity'), [(100.0, 0.0), (400.0, 0.02), (-300.0, -0.05)])
-def test_valve_chamber_matches_an_independent_ode_solution(command, velocity):
-    loop = ValveChamberForceLoop()
+def _ode_forces(loop, command, velocity, compensation, times):
+    reference = solve_ivp(_valve_rhs(loop, command, velocity, compensation),
+                          (0.0, times[-1]), [0.0, 0.0], t_eval=times, rtol=1e-10,
+                          atol=[1e-12, 1e-3], max_step=1e-5)
+    return 2.0e-4 * reference.y[1]
+
+
+@pytest.mark.parametrize(('command', 'velocity', 'compensation'), [
+    (100.0, 0.0, 1.0),
+    (400.0, 0.02, 1.0),
+    (-300.0, -0.05, 1.0),
+    (200.0, 0.25, 1.0),  # the feedforward drives the valve command into saturation
+    (400.0, 0.02, 0.0),
+    (-300.0, -0.05, 0.0),
+])
+def test_valve_chamber_matches_an_independent_ode_solution(command, velocity, compensation):
+    loop = ValveChamberForceLoop(velocity_compensation=compensation)
     times = np.arange(1, 31) * 1e-3
-    reference = solve_ivp(_valve_rhs(loop, command, velocity), (0.0, times[-1]), [0.0, 0.0],
-                          t_eval=times, rtol=1e-10, atol=[1e-12, 1e-3], max_step=1e-5)
-    simulated = [loop.step(command, velocity, 1e-3) for _ in times]
-    assert np.max(np.abs(np.array(simulated) - 2.0e-4 * reference.y[1])) < 0.3
+    reference = _ode_forces(loop, command, velocity, compensation, times)
+    simulated = np.array([loop.step(command, velocity, 1e-3) for _ in times])
+    assert np.max(np.abs(simulated - reference)) < 0.3
+    if velocity != 0.0:
+        # The feedforward term is resolved: the other model is far outside the tolerance.
+        other = _ode_forces(loop, command, velocity, 1.0 - compensation, times)
+        assert np.max(np.abs(simulated - other)) > 3.0
 
 
 def test_valve_chamber_static_force_error_is_the_leakage_closed_form():
@@ -134,7 +178,8 @@ def test_valve_chamber_static_force_error_is_the_leakage_closed_form():
 
 
 def test_moving_piston_leaves_the_force_error_of_the_flow_balance():
-    loop = ValveChamberForceLoop()
+    # Without the feedforward (c_v = 0) the loop opens the valve only on a force error.
+    loop = ValveChamberForceLoop(velocity_compensation=0.0)
     velocity = 0.01
     for _ in range(300):
         loop.step(0.0, velocity, 1e-3)
@@ -149,6 +194,59 @@ def test_moving_piston_leaves_the_force_error_of_the_flow_balance():
     assert loop.force == pytest.approx(expected, abs=1e-6)
     assert expected == pytest.approx(-loop.piston_area * velocity
                                      / (loop.max_flow * loop.force_gain), rel=0.01)
+
+
+@pytest.mark.parametrize('compensation', [0.0, 0.5, 1.0])
+@pytest.mark.parametrize(('command', 'velocity'), [
+    (0.0, 0.01), (0.0, -0.05), (100.0, 0.05), (100.0, -0.05), (400.0, 0.05), (400.0, -0.05),
+])
+def test_moving_piston_force_is_the_flow_balance_with_feedforward(command, velocity,
+                                                                   compensation):
+    expected = _flow_balance_force(command, velocity, compensation)
+    assert _settled_force(command, velocity, compensation) == pytest.approx(expected, abs=1e-6)
+
+
+@pytest.mark.parametrize(('command', 'velocity'), [
+    (0.0, 0.01), (0.0, 0.05), (0.0, -0.05), (100.0, 0.01), (100.0, 0.05), (100.0, -0.05),
+])
+def test_velocity_compensation_cuts_the_motion_induced_force_error_tenfold(command, velocity):
+    # Motion-induced error: settled force with the piston moving minus that with it blocked.
+    # Measured: 0 N commanded, c_v = 0: -6.8 N at 0.01 m/s and -/+33.4 N at +/-0.05 m/s;
+    # c_v = 1: below 1e-13 N (exact cancellation at P_L = 0).  100 N commanded: -7.25,
+    # -35.5, +31.6 N against -0.47, -2.29, -1.89 N, i.e. 15.5 to 16.7 times smaller.
+    errors = [_settled_force(command, velocity, c_v) - _settled_force(command, 0.0, c_v)
+              for c_v in (0.0, 1.0)]
+    assert abs(errors[0]) > 5.0 * abs(velocity) / 0.01
+    assert 10.0 * abs(errors[1]) < abs(errors[0])
+    if command == 0.0:
+        assert abs(errors[1]) < 1e-9
+
+
+def test_velocity_compensation_leaves_only_the_spool_lag_error_under_sinusoidal_motion():
+    # Linearised about P_L = 0: F(s) / x_p'(s) = A (c_v - tau_v s - 1) / D(s) with
+    # D(s) = s (tau_v s + 1) / (A C) + Q_max K_p + C_tp (tau_v s + 1) / A, C = 4 beta_e / V_t.
+    # c_v = 1 leaves only the spool lag, |tau_v s| / |tau_v s + 1| = 1/50 of the c_v = 0 error
+    # at 5 Hz.  Measured peaks at 0.05 m/s: 33.39 N (c_v = 0) and 0.680 N (c_v = 1).
+    amplitude, frequency, h = 0.05, 5.0, 1e-4
+    omega = 2.0 * math.pi * frequency
+    s = 1j * omega
+    tau_v = 1.0 / (2.0 * math.pi * 250.0)
+    capacitance = 4.0 * 2.0e8 / 1.0e-4
+    area, max_flow, gain, leakage = 2.0e-4, 6.1e-5, 4.8e-3, 1.0e-13
+    denominator = (s * (tau_v * s + 1.0) / (area * capacitance) + max_flow * gain
+                   + leakage * (tau_v * s + 1.0) / area)
+    per_period = round(1.0 / (frequency * h))
+    peaks = []
+    for c_v in (0.0, 1.0):
+        loop = ValveChamberForceLoop(velocity_compensation=c_v)
+        forces = [loop.step(0.0, amplitude * math.sin(omega * (index + 0.5) * h), h)
+                  for index in range(4 * per_period)]
+        peak = max(abs(f) for f in forces[2 * per_period:])
+        linear = abs(area * (c_v - tau_v * s - 1.0) / denominator) * amplitude
+        # c_v = 0: |F| / F_s = 4 % bends the valve's sqrt(1 - sgn(x_v) P_L / P_s) by 2 %.
+        assert peak == pytest.approx(linear, rel=0.03 if c_v == 0.0 else 0.01)
+        peaks.append(peak)
+    assert peaks[1] * 40.0 < peaks[0]
 
 
 def test_max_force_rate_closed_form():
@@ -192,14 +290,34 @@ def test_rate_limited_large_step_never_exceeds_the_rate_limit():
 # Saturation, interface and validation
 
 
-@pytest.mark.parametrize('model', FORCE_MODELS)
-def test_force_saturates_at_the_limit_even_when_the_piston_is_pushed(model):
-    loop = make_force_loop(model)
-    forces = [loop.step(2000.0, -0.3, 1e-3) for _ in range(100)]
+@pytest.mark.parametrize(('model', 'options', 'speed'), [
+    # With the feedforward the valve bleeds the displaced flow A |x_p'| up to
+    # Q_max sqrt(1 + 510 N / F_s) = 7.8e-5 m^3/s, i.e. 0.39 m/s; pushing faster than that
+    # drives the pressure into the relief valve.  Without it 0.3 m/s is enough.
+    ('valve_chamber', {}, 0.5),
+    ('valve_chamber', {'velocity_compensation': 0.0}, 0.3),
+    ('rate_limited', {}, 0.3),
+])
+def test_force_saturates_at_the_limit_even_when_the_piston_is_pushed(model, options, speed):
+    loop = make_force_loop(model, **options)
+    forces = [loop.step(2000.0, -speed, 1e-3) for _ in range(100)]
     assert max(forces) <= 510.0
     assert forces[-1] == pytest.approx(510.0, abs=3.0)
-    forces = [loop.step(-2000.0, 0.3, 1e-3) for _ in range(100)]
+    forces = [loop.step(-2000.0, speed, 1e-3) for _ in range(100)]
     assert min(forces) >= -510.0
+    assert forces[-1] == pytest.approx(-510.0, abs=3.0)
+
+
+def test_compensated_valve_pushed_within_its_flow_settles_below_the_limit():
+    # At 0.3 m/s the feedforward opens the valve to the return, where the pressure drop
+    # P_s + P_L passes more flow than A x_p': the force settles at the flow balance, 467 N.
+    loop = ValveChamberForceLoop()
+    forces = [loop.step(2000.0, -0.3, 1e-3) for _ in range(300)]
+    expected = _flow_balance_force(510.0, -0.3, 1.0)
+    assert max(forces) <= 510.0
+    assert forces[-1] == pytest.approx(expected, abs=1e-6)
+    assert 460.0 < expected < 475.0
+    assert loop.spool_position < 0.0
 
 
 @settings(max_examples=30, deadline=None)

@@ -129,13 +129,44 @@ def test_friction_dissipates_energy(model):
     assert min(s.gamma for s in samples) > plant.end_stops[0]
 
 
-def test_the_valve_loops_resist_motion_when_commanded_zero_force():
-    plant = JointPlant(force_model='valve_chamber', **FRICTIONLESS)
+def _uncompensated_force(rho_dot):
+    """Return -A rho_dot / (Q_max K_p), the zero-command force of a loop with c_v = 0."""
+    return -2.0e-4 * rho_dot / (6.1e-5 * 4.8e-3)
+
+
+def _coast(options):
+    plant = JointPlant(force_model='valve_chamber', force_loop_options=options,
+                       **FRICTIONLESS)
     plant.reset(0.6, initial_velocity=1.0)
-    sample = _run(plant, 0.02)[-1]
-    assert sample.force_1 * sample.rho_1_dot < 0.0
-    assert sample.force_2 * sample.rho_2_dot < 0.0
-    assert 0.0 < sample.gamma_dot < 1.0
+    return _run(plant, 0.02)
+
+
+def test_the_compensated_valve_loops_let_a_moving_joint_coast_under_zero_force():
+    # Measured at 20 ms: forces -0.018 and -0.010 N against the 23.4 and 30.9 N the
+    # uncompensated loops would leave; gamma_dot 0.9981 rad/s.  The largest forces, 4.1 and
+    # 5.5 N, come from the spool lag just after the velocity step at t = 0.
+    samples = _coast({})
+    sample = samples[-1]
+    for force, rho_dot in ((sample.force_1, sample.rho_1_dot),
+                           (sample.force_2, sample.rho_2_dot)):
+        assert abs(_uncompensated_force(rho_dot)) > 20.0
+        assert abs(force) < 0.01 * abs(_uncompensated_force(rho_dot))
+    assert max(max(abs(s.force_1), abs(s.force_2)) for s in samples) < 10.0
+    assert 0.995 < sample.gamma_dot < 1.0
+
+
+def test_the_valve_loops_resist_motion_when_commanded_zero_force():
+    # Without velocity compensation the loops open the valve only on a force error, so a
+    # moving piston leaves -A rho_dot / (Q_max K_p) (the sqrt of the valve flow and the
+    # deceleration shift it by about 1.5 %).  Measured: -21.9 and 28.8 N, gamma_dot 0.945.
+    uncompensated = _coast({'velocity_compensation': 0.0})[-1]
+    compensated = _coast({})[-1]
+    for force, rho_dot in ((uncompensated.force_1, uncompensated.rho_1_dot),
+                           (uncompensated.force_2, uncompensated.rho_2_dot)):
+        assert force * rho_dot < 0.0
+        assert force == pytest.approx(_uncompensated_force(rho_dot), rel=0.03)
+    assert 0.0 < uncompensated.gamma_dot < 1.0
+    assert 10.0 * (1.0 - compensated.gamma_dot) < 1.0 - uncompensated.gamma_dot
 
 
 @pytest.mark.parametrize(('torque', 'side'), [(40.0, 1), (-40.0, 0)])

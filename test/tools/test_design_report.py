@@ -5,7 +5,7 @@ import struct
 
 import pytest
 
-from dualjoint_ros.core.controllers import (
+from dualjoint_ros.core.control_design import (
     actuator_lag,
     hinf_lead_design,
     hinf_weight,

@@ -8,26 +8,28 @@ from hypothesis import strategies as st
 import numpy as np
 import pytest
 
-from dualjoint_ros.core.controllers import (
+from dualjoint_ros.core.control_design import (
     actuator_lag,
+    hinf_lead_design,
+    hinf_optimal_sensitivity,
+    hinf_weight,
+    loop_margins,
+    pd_design,
+    pid_design,
+    plant_model,
+)
+from dualjoint_ros.core.control_law import (
     CONTROLLER_TYPES,
     ControllerConfigError,
     ControlOutput,
     DEFAULT_OMEGA_A,
     DEFAULT_PD_POLE,
     DEFAULT_PID_POLE,
-    hinf_lead_design,
     hinf_lead_parameters,
-    hinf_optimal_sensitivity,
-    hinf_weight,
     JointController,
     LEAD_STATE_TORQUE_MULTIPLE,
-    loop_margins,
-    pd_design,
     pd_gains,
-    pid_design,
     pid_gains,
-    plant_model,
 )
 
 I_HAT = 0.71
