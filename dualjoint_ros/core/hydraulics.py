@@ -6,7 +6,7 @@ closed-loop bandwidth falls from about 100 Hz at 20 N to about 50 Hz at 510 N (s
 Two models reproduce that, both **[estimate]** (physics.md, "Hydraulic actuator force loop"):
 
 - ``ValveChamberForceLoop``: a Merritt-type servo-valve and load-pressure model with an inner
-  proportional force loop (the physical default);
+  proportional force loop and a load-flow (piston-velocity) feedforward (the physical default);
 - ``RateLimitedForceLoop``: a first-order lag, a force-rate limit and a clamp (cheaper).
 
 Both share ``step(force_command, piston_velocity, dt) -> force``, ``reset()`` and ``force``.
@@ -88,7 +88,12 @@ class ValveChamberForceLoop:
     displaces, so that the actuator behaves as the force source the paper describes.  With
     c_v = 1 (``velocity_compensation``) it cancels the motion-induced force error at zero load
     pressure; with c_v = 0 the loop leaves a force error of about A x_p' / (Q_max K_p) = 683 N
-    per m/s of piston speed.  A blocked piston (the bandwidth test) does not see the term.
+    per m/s of piston speed.  Away from zero load the valve's flow gain
+    sqrt((P_s -/+ P_L) / P_s) departs from 1 and the cancellation is partial: at 0.05 m/s the
+    steady error is 2.3 N instead of 36 N at 100 N, 13 N instead of 46 N at 400 N.  When the
+    spool goes negative at high load (piston pushed in), the drop P_s + P_L to the return passes
+    more than A |x_p'|: 510 N commanded at -0.3 m/s settles at 467 N.
+    A blocked piston (the bandwidth test) does not see the term.
 
     All values are **[estimate]**s and constructor parameters: beta_e = 0.2 GPa,
     V_t = 1e-4 m^3, A = 2e-4 m^2, P_s = 4 MPa (stall force 800 N), Q_max = 6.1e-5 m^3/s,

@@ -8,6 +8,7 @@ ParameterError if they refuse), ``apply_parameters`` (take a validated change li
 """
 
 import math
+import signal
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -24,6 +25,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from dualjoint_ros.core.geometry import Geometry, GeometryError
 from dualjoint_ros.core.parameters import check_value, Param, ParameterError
@@ -201,19 +203,32 @@ class DualJointNode(Node):
         self._diagnostics.publish(diagnostic_array(now, [status]))
 
 
-def spin(nodes):
-    """Spin nodes on one EventsExecutor until shutdown (SIGINT/SIGTERM); always clean up."""
+class _StopRequest:
+    """Set by SIGINT or SIGTERM; the spin loop finishes its callback, then stops cleanly."""
+
+    def __init__(self):
+        self.requested = False
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self._request)
+
+    def _request(self, signum, frame):
+        self.requested = True
+
+
+def spin(nodes, stop):
+    """Spin nodes on one EventsExecutor until stop is requested; always clean up."""
     executor = EventsExecutor()
     for node in nodes:
         executor.add_node(node)
     try:
         # spin_once in a loop: EventsExecutor.spin() was seen not to return after shutdown.
-        while rclpy.ok():
+        while not stop.requested and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         for node in nodes:
+            executor.remove_node(node)
             node.destroy_node()
         rclpy.try_shutdown()
 
@@ -222,9 +237,12 @@ def run(node_classes, args=None):
     """
     Entry point of an executable: init, build the node(s), refusing bad parameters, and spin.
 
-    One class per executable; several for the composed runner, all on one executor.
+    One class per executable; several for the composed runner, all on one executor.  SIGINT
+    and SIGTERM end the spin loop between callbacks (rclpy's own handlers are not installed:
+    they shut the context down under a running callback), and the process exits with code 0.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = _StopRequest()
     nodes = []
     try:
         for node_class in node_classes:
@@ -236,4 +254,4 @@ def run(node_classes, args=None):
             node.destroy_node()
         rclpy.try_shutdown()
         sys.exit(1)
-    spin(nodes)
+    spin(nodes, stop)

@@ -9,8 +9,8 @@ latency.  Watchdog: a force command older than ``input_timeout`` is replaced by 
 (valves centred), ERROR on /diagnostics, until fresh commands arrive.
 
 Like hardware, the simulated joint lives in real time: each tick advances it by the time that
-really elapsed since the previous tick (at most MAX_CATCH_UP periods), so a late timer delays
-the samples but never slows the physics down against the reference.
+really elapsed since the previous tick (at most MAX_CATCH_UP s), so a late timer delays the
+samples but never slows the physics down against the reference.
 """
 
 import math
@@ -59,7 +59,7 @@ FAULT_PARAMS = tuple(
               'Fraction of the command reached, for the fraction fault', '', low=0.0, high=1.0),
     ))
 
-MAX_CATCH_UP = 5  # periods: a longer stall (a debugger, a suspended process) is not replayed
+MAX_CATCH_UP = 0.25  # s: a longer stall (a debugger, a suspended process) is not replayed
 
 # Plant parameters applied live to the running simulation, which keeps its state.
 LIVE_PLANT = ('inertia', 'viscous_friction', 'coulomb_friction')
@@ -194,7 +194,7 @@ class HydraulicPlantNode(DualJointNode):
         if self.last_tick_ns is not None:
             elapsed = (now - self.last_tick_ns) * 1e-9
             self.jitters.append(abs(elapsed - self.period))
-            elapsed = min(max(elapsed, 0.0), MAX_CATCH_UP * self.period)
+            elapsed = min(max(elapsed, 0.0), MAX_CATCH_UP)
         self.last_tick_ns = now
         if self.sample_stamp_ns is not None:
             if self.answered:

@@ -127,13 +127,12 @@ def _diagnostic(monitor, suffix, key):
     return 'n/a'
 
 
-def summarize(monitor, duration):
+def summarize(monitor):
     """Return the summary lines of a finished recording."""
     rows = monitor.rows
     times = [r[0] - rows[0][0] for r in rows]
     summary = tracking_summary(
         times, [r[3] for r in rows], [r[4] for r in rows], [r[5] for r in rows], 510.0)
-    rate = len(rows) / duration
     lines = [
         '| figure | value |', '|---|---|',
         f'| RMS tracking error | {1e3 * summary["rms_error_rad"]:.2f} mrad |',
@@ -143,7 +142,8 @@ def summarize(monitor, duration):
         f'{_diagnostic(monitor, "force_allocator", "saturation_count")} |',
         f'| controller torque-limit hits | '
         f'{_diagnostic(monitor, "joint_controller", "torque_limit_hits")} |',
-        f'| achieved loop rate (truth samples) | {rate:.1f} Hz |',
+        f'| plant loop rate (last 1 s) | '
+        f'{_diagnostic(monitor, "hydraulic_plant", "achieved_rate_hz")} Hz |',
         f'| plant deadline hit rate (last 1 s) | '
         f'{_diagnostic(monitor, "hydraulic_plant", "deadline_hit_rate")} |',
         f'| latency p50 / p99 (last 1 s) | '
@@ -188,7 +188,7 @@ def main(argv=None):
         if not monitor.rows:
             print('no samples recorded', file=sys.stderr)
             return 1
-        _, lines = summarize(monitor, args.duration)
+        _, lines = summarize(monitor)
         output = Path(args.output_dir)
         output.mkdir(parents=True, exist_ok=True)
         (output / 'summary.md').write_text('\n'.join(lines) + '\n')
