@@ -16,17 +16,19 @@ from msg_adapters.joint_state import (
     effort_to_msg,
     force_command_from_msg,
     force_command_to_msg,
+    is_safe_output,
     JOINT_NAME,
     joint_reading_from_msg,
     joint_reading_to_msg,
+    SAFE_OUTPUT,
 )
 from msg_adapters.time import stamp_from_ns, stamp_to_ns
 from msg_adapters.trajectory import reference_from_msg, reference_to_msg
 
 __all__ = [
-    'ACTUATOR_NAMES', 'JOINT_NAME', 'MessageError', 'actuator_reading_from_msg',
+    'ACTUATOR_NAMES', 'JOINT_NAME', 'MessageError', 'SAFE_OUTPUT', 'actuator_reading_from_msg',
     'actuator_reading_to_msg', 'diagnostic_array', 'diagnostic_status', 'effort_from_msg',
-    'effort_to_msg', 'force_command_from_msg', 'force_command_to_msg', 'joint_reading_from_msg',
-    'joint_reading_to_msg', 'reference_from_msg', 'reference_to_msg', 'stamp_from_ns',
-    'stamp_to_ns',
+    'effort_to_msg', 'force_command_from_msg', 'force_command_to_msg', 'is_safe_output',
+    'joint_reading_from_msg', 'joint_reading_to_msg', 'reference_from_msg', 'reference_to_msg',
+    'stamp_from_ns', 'stamp_to_ns',
 ]

@@ -11,6 +11,9 @@ from msg_adapters.time import stamp_from_ns
 
 ACTUATOR_NAMES = ('actuator_1', 'actuator_2')
 JOINT_NAME = 'joint'
+# header.frame_id of a watchdog's safe output (zero torque or zero force): stamped with the
+# moment it was issued, it answers no sample, and consumers can tell it from a real command.
+SAFE_OUTPUT = 'safe_output'
 
 
 def _order(msg, names):
@@ -47,10 +50,15 @@ def _finite(values, what):
     return out
 
 
-def _joint_state(stamp_ns, names, position=(), velocity=(), effort=()):
+def _joint_state(stamp_ns, names, position=(), velocity=(), effort=(), safe=False):
     return JointState(
-        header=Header(stamp=stamp_from_ns(stamp_ns)), name=list(names),
-        position=position, velocity=velocity, effort=effort)
+        header=Header(stamp=stamp_from_ns(stamp_ns), frame_id=SAFE_OUTPUT if safe else ''),
+        name=list(names), position=position, velocity=velocity, effort=effort)
+
+
+def is_safe_output(msg):
+    """Return True for a watchdog's safe output (it answers no sample)."""
+    return msg.header.frame_id == SAFE_OUTPUT
 
 
 def actuator_reading_from_msg(msg):
@@ -103,9 +111,9 @@ def effort_from_msg(msg):
     return tau
 
 
-def effort_to_msg(tau, stamp_ns):
-    """Build joint/effort_command for torque tau (N m)."""
-    return _joint_state(stamp_ns, (JOINT_NAME,), effort=_finite((tau,), ('tau',)))
+def effort_to_msg(tau, stamp_ns, safe=False):
+    """Build joint/effort_command for torque tau (N m); safe marks a watchdog output."""
+    return _joint_state(stamp_ns, (JOINT_NAME,), effort=_finite((tau,), ('tau',)), safe=safe)
 
 
 def force_command_from_msg(msg):
@@ -114,7 +122,7 @@ def force_command_from_msg(msg):
     return ForceCommand(force[0], force[1])
 
 
-def force_command_to_msg(command, stamp_ns):
-    """Build actuators/force_command from a ForceCommand."""
+def force_command_to_msg(command, stamp_ns, safe=False):
+    """Build actuators/force_command from a ForceCommand; safe marks a watchdog output."""
     force = _finite((command.force_1, command.force_2), ('force_1', 'force_2'))
-    return _joint_state(stamp_ns, ACTUATOR_NAMES, effort=force)
+    return _joint_state(stamp_ns, ACTUATOR_NAMES, effort=force, safe=safe)

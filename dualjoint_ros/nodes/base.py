@@ -20,6 +20,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
@@ -101,12 +102,16 @@ class DualJointNode(Node):
         self.last_drop = ''
         self.cycles = 0
         self._cycles_at_report = 0
-        self._last_report_ns = self.now_ns()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._post_set_parameters)
         self._diagnostics = self.create_publisher(
             DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        # Diagnostics run on the steady clock: under use_sim_time they must keep coming even
+        # when simulated time stands still.
+        self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_report_steady_ns = self._steady_clock.now().nanoseconds
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics,
+                          clock=self._steady_clock)
         ns = self.get_namespace()
         self.hardware_id = 'dualjoint' + ('' if ns == '/' else ns)
 
@@ -118,7 +123,7 @@ class DualJointNode(Node):
         """Take the changed parameter names (already in self.params) live."""
 
     def diagnostic_report(self, now_ns):
-        """Return (level, message, key/values) for /diagnostics."""
+        """Return (level, message, key/values) for /diagnostics (rates per steady second)."""
         return 'OK', 'running', {}
 
     # -- helpers ----------------------------------------------------------------------------
@@ -186,10 +191,11 @@ class DualJointNode(Node):
 
     # -- diagnostics ------------------------------------------------------------------------
     def _publish_diagnostics(self):
-        now = self.now_ns()
-        elapsed = (now - self._last_report_ns) * 1e-9
+        steady = self._steady_clock.now().nanoseconds
+        elapsed = (steady - self._last_report_steady_ns) * 1e-9
         rate = (self.cycles - self._cycles_at_report) / elapsed if elapsed > 0 else 0.0
-        self._last_report_ns, self._cycles_at_report = now, self.cycles
+        self._last_report_steady_ns, self._cycles_at_report = steady, self.cycles
+        now = self.now_ns()
         level, message, values = self.diagnostic_report(now)
         values = {'achieved_rate_hz': rate, **values,
                   'dropped_messages': sum(self.dropped.values())}
@@ -200,7 +206,7 @@ class DualJointNode(Node):
                 f'{level}: {message}', throttle_duration_sec=LOG_THROTTLE)
         status = diagnostic_status(
             self.get_fully_qualified_name(), self.hardware_id, level, message, values)
-        self._diagnostics.publish(diagnostic_array(now, [status]))
+        self._diagnostics.publish(diagnostic_array(now or steady, [status]))
 
 
 class _StopRequest:

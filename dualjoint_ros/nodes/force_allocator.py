@@ -1,10 +1,13 @@
 """
 force_allocator node: joint torque -> two actuator forces (eqs. 6, 8-10), saturation-aware.
 
-joint/effort_command (+ the latest joint/state for the Jacobian) -> actuators/force_command,
-computed on arrival of each command and stamped with its stamp.  With one actuator declared
-failed (``failed_actuator``) all torque goes to the other, f = tau / j_healthy within the force
-limit.  Watchdog: a stale effort command or joint/state gives zero forces (ERROR).
+joint/effort_command (+ joint/state for the Jacobian) -> actuators/force_command, stamped with
+the command's stamp.  The torque of a sample is allocated with the Jacobian of the same sample:
+a command that arrives before the joint/state of its stamp waits for it (the two come from
+different nodes, in either order), so the result never depends on arrival order.  With one
+actuator declared failed (``failed_actuator``) all torque goes to the other, f = tau / j_healthy
+within the force limit.  Watchdog: a stale effort command or joint/state gives zero forces
+(ERROR), published as a safe output (header.frame_id ``safe_output``) that answers no sample.
 """
 
 from sensor_msgs.msg import JointState
@@ -20,7 +23,13 @@ from dualjoint_ros.nodes.base import (
     LOOP_QOS,
     run,
 )
-from msg_adapters import effort_from_msg, force_command_to_msg, joint_reading_from_msg, stamp_to_ns
+from msg_adapters import (
+    effort_from_msg,
+    force_command_to_msg,
+    is_safe_output,
+    joint_reading_from_msg,
+    stamp_to_ns,
+)
 
 WATCHDOG_PERIOD = 0.01  # s
 FAILED_ACTUATOR_CHOICES = ('none', 'actuator_1', 'actuator_2')
@@ -52,6 +61,8 @@ class ForceAllocatorNode(DualJointNode):
         self.state_input = self.make_watchdog()
         self.command_input = self.make_watchdog()
         self.gamma = None
+        self.state_stamp_ns = None
+        self.pending = None  # (stamp, tau) of a command waiting for its joint/state
         self.saturations = 0
         self.weak_arm = 0
         self.last_allocation = None
@@ -76,19 +87,30 @@ class ForceAllocatorNode(DualJointNode):
         self.command_input.set_timeout(self.params['input_timeout'])
 
     def on_state(self, msg):
-        """Keep the latest joint angle, for the Jacobian."""
-        stamp_to_ns(msg.header.stamp)
+        """Keep the latest joint angle, for the Jacobian; release a command waiting for it."""
+        stamp = stamp_to_ns(msg.header.stamp)
         self.gamma = joint_reading_from_msg(msg).gamma
+        self.state_stamp_ns = stamp
         self.state_input.arrived(self.now_ns())
+        if self.pending is not None and self.pending[0] == stamp:
+            self._allocate_and_publish(*self.pending)
 
     def on_effort(self, msg):
-        """Allocate one torque command and publish the forces with its stamp."""
+        """Allocate one torque command (once its sample's joint/state is here) and publish."""
+        if is_safe_output(msg):  # the controller is in its safe state: so is the allocator
+            self._zero_forces(self.now_ns())
+            return
         stamp = stamp_to_ns(msg.header.stamp)
         tau = effort_from_msg(msg)
-        now = self.now_ns()
-        self.command_input.arrived(now)
-        if self.state_input.check(now):
-            self.publish(self.publisher, force_command_to_msg, ForceCommand(0.0, 0.0), stamp)
+        self.command_input.arrived(self.now_ns())
+        if self.state_stamp_ns is not None and stamp > self.state_stamp_ns:
+            self.pending = (stamp, tau)
+            return
+        self._allocate_and_publish(stamp, tau)
+
+    def _allocate_and_publish(self, stamp, tau):
+        self.pending = None
+        if self.state_input.check(self.now_ns()):
             return
         command = self.allocate(tau)
         self.cycles += 1
@@ -118,7 +140,12 @@ class ForceAllocatorNode(DualJointNode):
         """Command zero forces while the effort command or joint/state is stale."""
         now = self.now_ns()
         if self.command_input.check(now) or self.state_input.check(now):
-            self.publish(self.publisher, force_command_to_msg, ForceCommand(0.0, 0.0), now)
+            self._zero_forces(now)
+
+    def _zero_forces(self, now_ns):
+        if now_ns:  # under use_sim_time and before the first /clock, there is no time to stamp
+            self.publish(self.publisher, force_command_to_msg, ForceCommand(0.0, 0.0), now_ns,
+                         True)
 
     def diagnostic_report(self, now_ns):
         """Report saturation counts, the moment-arm warning and the input ages."""

@@ -5,16 +5,21 @@ Every 1 / ``rate_hz`` s it advances the simulation with the latest force command
 publishes the sensor readings on actuators/state and the truth on joint/true_state,
 both stamped with the sample time.  A force command answers the sample whose stamp it carries:
 the plant counts deadline hits (answered before the next sample) and the sensor-to-actuation
-latency.  Watchdog: a force command older than ``input_timeout`` is replaced by zero force
-(valves centred), ERROR on /diagnostics, until fresh commands arrive.
+latency.  With ``lockstep`` the plant instead owns simulated time: it publishes /clock and takes
+the next step as soon as the force command answering its latest sample arrives, so the loop
+runs as fast as the machine allows and repeats sample for sample.  Watchdog: a force command
+older than ``input_timeout`` is replaced by zero force (valves centred), ERROR on
+/diagnostics, until fresh commands arrive; a safe output from the allocator is obeyed but
+answers no sample.
 
-Like hardware, the simulated joint lives in real time: each tick advances it by the time that
-really elapsed since the previous tick (at most MAX_CATCH_UP s), so a late timer delays the
-samples but never slows the physics down against the reference.
+In real-time mode (the default), like hardware, the simulated joint lives in real time: each
+tick advances it by the time that really elapsed since the previous tick (at most MAX_CATCH_UP
+s), so a late timer delays the samples but never slows the physics down against the reference.
 """
 
 import math
 
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from dualjoint_ros.core.hydraulics import FORCE_MODELS
@@ -33,6 +38,7 @@ from dualjoint_ros.nodes.base import (
     geometry_from,
     GEOMETRY_PARAMS,
     INPUT_TIMEOUT,
+    LOG_THROTTLE,
     LOOP_QOS,
     run,
 )
@@ -40,7 +46,9 @@ from dualjoint_ros.tools.statistics import percentile
 from msg_adapters import (
     actuator_reading_to_msg,
     force_command_from_msg,
+    is_safe_output,
     joint_reading_to_msg,
+    stamp_from_ns,
     stamp_to_ns,
 )
 
@@ -59,6 +67,8 @@ FAULT_PARAMS = tuple(
               'Fraction of the command reached, for the fraction fault', '', low=0.0, high=1.0),
     ))
 
+LOCKSTEP_CHECK_PERIOD = 0.1  # s (wall): re-send / timeout check while lockstep waits
+CLOCK_QOS = 10
 MAX_CATCH_UP = 0.25  # s: a longer stall (a debugger, a suspended process) is not replayed
 
 # Plant parameters applied live to the running simulation, which keeps its state.
@@ -127,11 +137,16 @@ class HydraulicPlantNode(DualJointNode):
         Param('initial_angle', 0.785, 'Joint angle at start', 'rad', low=-3.2, high=3.2,
               read_only=True),
         Param('seed', 1, 'Seed of the sensor noise', low=0, high=2**31 - 1, read_only=True),
+        Param('lockstep', False, 'Simulated time: publish /clock and advance one period only '
+              'when the force command answering the latest sample has arrived (other nodes '
+              'then need use_sim_time)', read_only=True),
+        Param('lockstep_timeout', 1.0, 'Lockstep: wall time to wait for a force command '
+              'before advancing without it (counted and reported)', 's', low=0.01, high=600.0),
         INPUT_TIMEOUT,
     ) + FAULT_PARAMS
 
     def __init__(self, **kwargs):
-        """Declare parameters, build the plant, then the publishers, input and timer."""
+        """Declare parameters, build the plant, then the publishers, input and stepping."""
         super().__init__(**kwargs)
         self.plant = _plant(self.params)
         self._apply_faults()
@@ -139,6 +154,7 @@ class HydraulicPlantNode(DualJointNode):
         self.command = (0.0, 0.0)
         self.command_input = self.make_watchdog()
         self.sample_stamp_ns = None
+        self.sent_ns = 0
         self.answered = True
         self.last_tick_ns = None
         self.deadline_hits = 0
@@ -148,7 +164,20 @@ class HydraulicPlantNode(DualJointNode):
         self.state_publisher = self.create_publisher(JointState, 'actuators/state', LOOP_QOS)
         self.truth_publisher = self.create_publisher(JointState, 'joint/true_state', LOOP_QOS)
         self.subscribe(JointState, 'actuators/force_command', self.on_force_command)
-        self.create_timer(self.period, self.on_timer)
+        self.lockstep = self.params['lockstep']
+        if self.lockstep:
+            if self.get_parameter('use_sim_time').value:
+                raise ParameterError('lockstep: the plant publishes /clock itself; start it '
+                                     'without use_sim_time (only the other nodes use it)')
+            self.clock_publisher = self.create_publisher(Clock, '/clock', CLOCK_QOS)
+            self.period_ns = int(round(self.period * 1e9))
+            self.sim_ns = 0
+            self.started = False
+            self.lockstep_timeouts = 0
+            self.create_timer(LOCKSTEP_CHECK_PERIOD, self.on_lockstep_check)
+            self.step(self.period, self.period_ns)
+        else:
+            self.create_timer(self.period, self.on_timer)
 
     def validate_configuration(self, params):
         """Build a plant and disturbance from the parameters: the core names a bad value."""
@@ -183,12 +212,18 @@ class HydraulicPlantNode(DualJointNode):
         self.command = (max(-limit, min(limit, command.force_1)),
                         max(-limit, min(limit, command.force_2)))
         self.command_input.arrived(now)
-        if stamp == self.sample_stamp_ns and not self.answered:
-            self.answered = True
-            self.latencies.append((now - stamp) * 1e-9)
+        if is_safe_output(msg) or stamp != self.sample_stamp_ns or self.answered:
+            return
+        self.answered = True
+        self.deadline_hits += 1
+        self.latencies.append((now - self.sent_ns) * 1e-9)
+        if self.lockstep:
+            self.started = True
+            self.sim_ns += self.period_ns
+            self.step(self.period, self.sim_ns + self.period_ns)
 
     def on_timer(self):
-        """Advance one period and publish the new sample."""
+        """Real-time mode: advance by the time elapsed since the last tick, publish the sample."""
         now = self.now_ns()
         elapsed = self.period
         if self.last_tick_ns is not None:
@@ -196,33 +231,59 @@ class HydraulicPlantNode(DualJointNode):
             self.jitters.append(abs(elapsed - self.period))
             elapsed = min(max(elapsed, 0.0), MAX_CATCH_UP)
         self.last_tick_ns = now
-        if self.sample_stamp_ns is not None:
-            if self.answered:
-                self.deadline_hits += 1
-            else:
-                self.deadline_misses += 1
-        command = (0.0, 0.0) if self.command_input.check(now) else self.command
+        if not self.answered:
+            self.deadline_misses += 1
+        self.step(elapsed, now)
+
+    def on_lockstep_check(self):
+        """Lockstep: re-send the first sample until the loop answers; report a stalled loop."""
+        if self.answered:
+            return
+        if not self.started:
+            self._publish_sample(self.plant.last_sample, self.sample_stamp_ns)
+            return
+        waited = (self.now_ns() - self.sent_ns) * 1e-9
+        if waited > self.params['lockstep_timeout']:
+            self.lockstep_timeouts += 1
+            self.deadline_misses += 1
+            self.get_logger().warning(
+                f'lockstep: no force command for sample {self.sample_stamp_ns} ns after '
+                f'{waited:.2f} s; advancing without it (the run is no longer deterministic)',
+                throttle_duration_sec=LOG_THROTTLE)
+            self.sim_ns += self.period_ns
+            self.step(self.period, self.sim_ns + self.period_ns)
+
+    def step(self, elapsed, stamp_ns):
+        """Advance the simulation by elapsed s and publish the sample stamped stamp_ns."""
+        command = (0.0, 0.0) if self.command_input.check(self.now_ns()) else self.command
         sample = self.plant.advance(command[0], command[1], elapsed) if elapsed > 0.0 \
             else self.plant.last_sample
         self.cycles += 1
-        self.sample_stamp_ns = now
+        self.sample_stamp_ns = stamp_ns
         self.answered = False
+        self._publish_sample(sample, stamp_ns)
+
+    def _publish_sample(self, sample, stamp_ns):
+        if self.lockstep:
+            self.clock_publisher.publish(Clock(clock=stamp_from_ns(stamp_ns)))
+        self.sent_ns = self.now_ns()
         dropout = not (math.isfinite(sample.measured_rho_1)
                        and math.isfinite(sample.measured_rho_2))
         self.publish(self.state_publisher, actuator_reading_to_msg, ActuatorReading(
             sample.measured_rho_1, sample.measured_rho_2, sample.measured_rho_1_dot,
             sample.measured_rho_2_dot, sample.measured_force_1, sample.measured_force_2),
-            now, dropout)
+            stamp_ns, dropout)
         j_1, j_2 = self.plant.geometry.jacobian(sample.gamma)
         self.publish(self.truth_publisher, joint_reading_to_msg, JointReading(
-            sample.gamma, sample.gamma_dot, j_1 * sample.force_1 + j_2 * sample.force_2), now)
+            sample.gamma, sample.gamma_dot, j_1 * sample.force_1 + j_2 * sample.force_2),
+            stamp_ns)
 
     def diagnostic_report(self, now_ns):
         """Report deadline hit rate, latency and jitter percentiles, and the command age."""
         total = self.deadline_hits + self.deadline_misses
         latencies, self.latencies = self.latencies, []
         jitters, self.jitters = self.jitters, []
-        values = {'sim_time_s': self.plant.time,
+        values = {'sim_time_s': self.plant.time, 'lockstep': self.lockstep,
                   'deadline_hit_rate': self.deadline_hits / total if total else 0.0,
                   'deadline_misses': self.deadline_misses}
         self.deadline_hits = self.deadline_misses = 0
@@ -231,6 +292,8 @@ class HydraulicPlantNode(DualJointNode):
                 values.update({f'{name}_p50_ms': 1e3 * percentile(data, 50),
                                f'{name}_p99_ms': 1e3 * percentile(data, 99),
                                f'{name}_max_ms': 1e3 * max(data)})
+        if self.lockstep:
+            values['lockstep_timeouts'] = self.lockstep_timeouts
         age = self.command_input.age(now_ns)
         values['command_age_s'] = 'never' if age is None else age
         if self.command_input.check(now_ns):

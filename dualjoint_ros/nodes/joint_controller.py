@@ -2,9 +2,11 @@
 joint_controller node: PD, robust-servomechanism PID (eq. 17) or H-infinity lead (eq. 22).
 
 joint/state (+ the latest joint/reference) -> joint/effort_command, computed on arrival of each
-joint/state, stamped with that sample's stamp.  The reference point is extrapolated to the
-sample's stamp with its velocity and acceleration, so a slower reference rate adds no lag.
-Watchdog: a stale joint/state or joint/reference gives zero torque (ERROR on /diagnostics);
+joint/state, stamped with that sample's stamp.  The reference is evaluated at the sample's
+stamp from the latest joint/reference preview (exact at its grid points, extrapolated with
+velocity and acceleration between them), so the reference rate adds no lag.
+Watchdog: a stale joint/state or joint/reference gives zero torque (ERROR on /diagnostics),
+published as a safe output (header.frame_id ``safe_output``, stamped now: it answers no sample);
 fresh input resets the controller state and control resumes.
 """
 
@@ -25,7 +27,7 @@ from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.nodes.base import DualJointNode, INPUT_TIMEOUT, LOOP_QOS, run
 from msg_adapters import effort_to_msg, joint_reading_from_msg, reference_from_msg, stamp_to_ns
 
-MAX_EXTRAPOLATION = 0.05  # s: a reference older than this relative to the sample is held
+MAX_EXTRAPOLATION = 0.05  # s beyond the preview's last point; later, the reference is held
 WATCHDOG_PERIOD = 0.01  # s: how often stale inputs are checked for
 NOMINAL_PERIOD = 0.002  # s: sample period assumed until two samples have arrived
 
@@ -74,7 +76,6 @@ class JointControllerNode(DualJointNode):
         self.state_input = self.make_watchdog()
         self.reference_input = self.make_watchdog()
         self.reference = None
-        self.reference_stamp_ns = 0
         self.last_stamp_ns = None
         self.safe = True
         self.last_error = 0.0
@@ -102,10 +103,8 @@ class JointControllerNode(DualJointNode):
         self.reference_input.set_timeout(self.params['input_timeout'])
 
     def on_reference(self, msg):
-        """Keep the latest reference point and its stamp."""
-        stamp = stamp_to_ns(msg.header.stamp)
+        """Keep the latest reference preview."""
         self.reference = reference_from_msg(msg)
-        self.reference_stamp_ns = stamp
         self.reference_input.arrived(self.now_ns())
 
     def on_state(self, msg):
@@ -115,7 +114,7 @@ class JointControllerNode(DualJointNode):
         now = self.now_ns()
         self.state_input.arrived(now)
         if self.reference_input.check(now):
-            self._go_safe(stamp)
+            self._go_safe(now)
             return
         if self.safe:
             self.controller.reset()
@@ -123,8 +122,7 @@ class JointControllerNode(DualJointNode):
             self.last_stamp_ns = None
         dt = NOMINAL_PERIOD if self.last_stamp_ns is None else (stamp - self.last_stamp_ns) * 1e-9
         self.last_stamp_ns = stamp
-        ahead = min(max((stamp - self.reference_stamp_ns) * 1e-9, 0.0), MAX_EXTRAPOLATION)
-        reference = self.reference.extrapolated(ahead)
+        reference = self.reference.at(stamp, MAX_EXTRAPOLATION)
         output = self.controller.step(
             reference.position, reference.velocity, reference.acceleration,
             reading.gamma, reading.gamma_dot, dt)
@@ -141,9 +139,10 @@ class JointControllerNode(DualJointNode):
         if self.state_input.check(now) or self.reference_input.check(now):
             self._go_safe(now)
 
-    def _go_safe(self, stamp_ns):
+    def _go_safe(self, now_ns):
         self.safe = True
-        self.publish(self.publisher, effort_to_msg, 0.0, stamp_ns)
+        if now_ns:  # under use_sim_time and before the first /clock, there is no time to stamp
+            self.publish(self.publisher, effort_to_msg, 0.0, now_ns, True)
 
     def diagnostic_report(self, now_ns):
         """Report the tracking error, torque-limit hits and the input ages."""

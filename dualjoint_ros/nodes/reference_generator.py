@@ -1,20 +1,27 @@
 """
 reference_generator node: the desired joint trajectory on joint/reference.
 
-Publishes at ``rate_hz`` one JointTrajectory point (position, velocity, acceleration) for the
-current time.  A live change of any profile parameter restarts the profile at that moment, so
+Publishes at ``rate_hz`` a JointTrajectory whose first point (position, velocity, acceleration)
+is the reference now, followed by a preview of ``preview_horizon`` s on a grid of
+``preview_step`` s aligned to multiples of the step in absolute time (by default the plant's
+period, so every sample's stamp is a grid point and the controller evaluates the reference at
+exactly that stamp, however the messages interleave).  Profile time is measured from the node's
+start (sim time under use_sim_time, so a lockstep run's reference is a function of sim time).
+A live change of any profile parameter restarts the profile at that moment, so
 ``ros2 param set /reference_generator profile demo`` starts the demonstration sequence.
 """
 
+from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.parameters import Param, ParameterError
-from dualjoint_ros.core.signals import ReferencePoint
+from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
 from dualjoint_ros.core.trajectory import DemoSequence, PROFILES, ReferenceProfile, TrajectoryError
 from dualjoint_ros.nodes.base import DualJointNode, LOOP_QOS, run
 from msg_adapters import reference_to_msg
 
 DEMO = 'demo'
+CLOCK_QOS = 10
 
 
 def _profile(params):
@@ -44,6 +51,10 @@ class ReferenceGeneratorNode(DualJointNode):
               low=-3.2, high=3.2),
         Param('frequency_hz', 0.5, 'Sine frequency', 'Hz', low=0.001, high=50.0),
         Param('duration', 1.0, 'Duration of the smooth move', 's', low=0.01, high=1000.0),
+        Param('preview_horizon', 0.1, 'Length of the preview after the current point', 's',
+              low=0.0, high=5.0),
+        Param('preview_step', 0.002, 'Spacing of the preview points, aligned to its multiples '
+              'in absolute time (use the plant period)', 's', low=1e-4, high=1.0),
         Param('rate_hz', 100.0, 'Publication rate of joint/reference', 'Hz', low=1.0,
               high=2000.0, read_only=True),
     )
@@ -55,7 +66,14 @@ class ReferenceGeneratorNode(DualJointNode):
         self.start_ns = self.now_ns()
         self.last_point = None
         self.publisher = self.create_publisher(JointTrajectory, 'joint/reference', LOOP_QOS)
-        self.create_timer(1.0 / self.params['rate_hz'], self.on_timer)
+        self.period_ns = int(round(1e9 / self.params['rate_hz']))
+        self.published_ns = None
+        if self.get_parameter('use_sim_time').value:
+            # Driven by /clock itself: the first reference goes out with the first clock
+            # message, which a lockstep plant needs before it can take its first step.
+            self.create_subscription(Clock, '/clock', self.on_clock, CLOCK_QOS)
+        else:
+            self.create_timer(self.period_ns * 1e-9, self.on_timer)
 
     def validate_configuration(self, params):
         """Refuse profile settings the trajectory core refuses."""
@@ -66,13 +84,40 @@ class ReferenceGeneratorNode(DualJointNode):
         self.profile = _profile(self.params)
         self.start_ns = self.now_ns()
 
+    def preview(self, now_ns):
+        """Return the ReferencePreview from now_ns over the preview horizon."""
+        step = int(round(self.params['preview_step'] * 1e9))
+        first = -(-now_ns // step) * step  # the first grid point at or after now
+        times = [now_ns] + list(range(
+            first if first > now_ns else first + step,
+            now_ns + int(self.params['preview_horizon'] * 1e9) + 1, step))
+        points = tuple(ReferencePoint(*self.profile.sample(max((t - self.start_ns) * 1e-9, 0.0)))
+                       for t in times)
+        return ReferencePreview(now_ns, tuple(t - now_ns for t in times), points)
+
+    def on_clock(self, msg):
+        """
+        Under use_sim_time: publish when rate_hz's period of simulated time has passed.
+
+        A repeated clock value (a lockstep plant re-sending its first sample until the loop
+        answers) re-sends the same reference, in case the first one went out before discovery.
+        """
+        now = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        last = self.published_ns
+        if last is None or now >= last + self.period_ns or now <= last:
+            self.publish_reference(last if now == last else now)
+
     def on_timer(self):
-        """Publish the reference point for the current time."""
-        now = self.now_ns()
-        elapsed = max((now - self.start_ns) * 1e-9, 0.0)
-        self.last_point = ReferencePoint(*self.profile.sample(elapsed))
+        """Publish the reference preview for the current time."""
+        self.publish_reference(self.now_ns())
+
+    def publish_reference(self, now):
+        """Publish the reference preview starting at now (ns)."""
+        self.published_ns = now
+        preview = self.preview(now)
+        self.last_point = preview.points[0]
         self.cycles += 1
-        self.publish(self.publisher, reference_to_msg, self.last_point, now)
+        self.publish(self.publisher, reference_to_msg, preview)
 
     def diagnostic_report(self, now_ns):
         """Report the profile and the current reference."""

@@ -3,7 +3,9 @@ sensor_fusion node: the joint angle from the two actuator lengths (eqs. 3-5), fa
 
 actuators/state -> joint/state, computed on arrival, with the stamp of the sample it answers.
 When both length sensors are faulty it publishes nothing (downstream watchdogs then go to their
-safe output) and reports ERROR.
+safe output) and reports ERROR.  A sample repeated with the stamp already processed (the
+lockstep plant re-sends its sample while it waits for the loop to start) is answered with the
+same joint/state without touching the filters.
 """
 
 from sensor_msgs.msg import JointState
@@ -79,6 +81,7 @@ class SensorFusionNode(DualJointNode):
         self.input = self.make_watchdog()
         self.last_result = None
         self.last_stamp_ns = None
+        self.last_output = None
         self.publisher = self.create_publisher(JointState, 'joint/state', LOOP_QOS)
         self.subscribe(JointState, 'actuators/state', self.on_actuators)
 
@@ -105,11 +108,16 @@ class SensorFusionNode(DualJointNode):
         stamp = stamp_to_ns(msg.header.stamp)
         reading = actuator_reading_from_msg(msg)
         self.input.arrived(self.now_ns())
+        if stamp == self.last_stamp_ns:
+            if self.last_output is not None:
+                self.publish(self.publisher, joint_reading_to_msg, self.last_output, stamp)
+            return
         result = self.monitor.update(reading.rho_1, reading.rho_2, self.geometry)
         self.last_result = result
         dt = 0.0 if self.last_stamp_ns is None else (stamp - self.last_stamp_ns) * 1e-9
         self.last_stamp_ns = stamp
         if result.gamma is None:
+            self.last_output = None
             return
         gamma = result.gamma
         j_1, j_2 = self.geometry.jacobian(gamma)
@@ -126,8 +134,8 @@ class SensorFusionNode(DualJointNode):
             gamma_dot = difference
         torque = j_1 * reading.force_1 + j_2 * reading.force_2
         self.cycles += 1
-        self.publish(self.publisher, joint_reading_to_msg,
-                     JointReading(gamma, gamma_dot, torque), stamp)
+        self.last_output = JointReading(gamma, gamma_dot, torque)
+        self.publish(self.publisher, joint_reading_to_msg, self.last_output, stamp)
 
     def diagnostic_report(self, now_ns):
         """Report sensor health, the disagreement of eqs. (3)-(4) and the input age."""

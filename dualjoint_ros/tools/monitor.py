@@ -46,7 +46,6 @@ class LoopMonitor(Node):
         super().__init__('loop_monitor', **kwargs)
         self.recording = False
         self.reference = None
-        self.reference_stamp = 0
         self.rows = []
         self.force = (0.0, 0.0)
         self.diagnostics = {}
@@ -59,8 +58,7 @@ class LoopMonitor(Node):
     def on_reference(self, msg):
         """Keep the latest reference point."""
         try:
-            self.reference, self.reference_stamp = reference_from_msg(msg), stamp_to_ns(
-                msg.header.stamp)
+            self.reference = reference_from_msg(msg)
         except MessageError:
             pass
 
@@ -81,8 +79,7 @@ class LoopMonitor(Node):
             return
         if not self.recording or self.reference is None:
             return
-        ahead = min(max((stamp - self.reference_stamp) * 1e-9, 0.0), MAX_EXTRAPOLATION)
-        desired = self.reference.extrapolated(ahead).position
+        desired = self.reference.at(stamp, MAX_EXTRAPOLATION).position
         self.rows.append((stamp * 1e-9, desired, truth.gamma, desired - truth.gamma,
                           self.force[0], self.force[1]))
 

@@ -121,8 +121,10 @@ def test_null_space_vector_matches_eq10_and_is_null(gamma):
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.floats(-math.pi, math.pi), st.floats(-0.1, 0.1), st.floats(-0.1, 0.1))
+@given(st.floats(-math.pi, math.pi), st.floats(-0.1, 0.1, allow_subnormal=False),
+       st.floats(-0.1, 0.1, allow_subnormal=False))
 def test_null_space_vector_is_null_for_any_inputs(gamma, j_1, j_2):
+    # Subnormal moment arms (below 1e-308 m/rad) lose the precision of |J| itself.
     if math.hypot(j_1, j_2) == 0.0:
         return
     n_1, n_2 = null_space_unit(j_1, j_2, gamma)

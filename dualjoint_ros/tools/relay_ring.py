@@ -1,0 +1,226 @@
+"""
+relay_ring: the bare baseline of the loop benchmark, four plain rclpy nodes in a ring.
+
+A plant-like source publishes a sensor_msgs/JointState on a timer at ``rate_hz`` (or, with
+``lockstep``, as soon as the previous sample is answered); three relays copy the stamp into a
+message of the shape the system sends on that hop and forward it; the source accounts the
+answer exactly as hydraulic_plant does (deadline hit when the answer arrives before the next
+sample is due, latency = arrival time - sample stamp, timer jitter) and reports the same
+/diagnostics keys once a second.  No computation anywhere: what it measures is rclpy, the
+executor and DDS alone, with the same QoS (LOOP_QOS) and the same executor and spin loop
+(``dualjoint_ros.nodes.base.run``) as the system.
+
+    relay_ring --layout composed --rate 1000            # all four nodes in one process
+    relay_ring --layout separate --role source --rate 1000
+    relay_ring --layout separate --role relay_1          # and relay_2, relay_3
+"""
+
+import argparse
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+from dualjoint_ros.core.parameters import ParameterError
+from dualjoint_ros.nodes.base import DIAGNOSTICS_PERIOD, DIAGNOSTICS_QOS, LOOP_QOS, run
+from dualjoint_ros.tools.statistics import percentile
+from msg_adapters import (
+    ACTUATOR_NAMES,
+    diagnostic_array,
+    diagnostic_status,
+    JOINT_NAME,
+    stamp_from_ns,
+    stamp_to_ns,
+)
+
+# Hop topics around the ring, in order: source -> relay_1 -> relay_2 -> relay_3 -> source.
+TOPICS = ('ring/sample', 'ring/hop_1', 'ring/hop_2', 'ring/command')
+ROLES = ('source', 'relay_1', 'relay_2', 'relay_3')
+LAYOUTS = ('separate', 'composed')
+LOCKSTEP_RESTART = 0.1  # s: in lockstep, a sample unanswered this long is sent again
+
+
+def _shaped(names, position=False, velocity=False, effort=False):
+    """Return a JointState with the names and arrays the system sends on the same hop."""
+    zeros = [0.0] * len(names)
+    return JointState(header=Header(), name=list(names), position=zeros if position else [],
+                      velocity=zeros if velocity else [], effort=zeros if effort else [])
+
+
+class RingSource(Node):
+    """Publish stamped samples, account their answers as the plant does, report diagnostics."""
+
+    NODE_NAME = 'ring_source'
+
+    def __init__(self, **kwargs):
+        """Declare rate_hz and lockstep, then the sample publisher, answer input and timers."""
+        super().__init__(self.NODE_NAME, **kwargs)
+        self.rate_hz = float(self.declare_parameter('rate_hz', 500.0).value)
+        self.lockstep = bool(self.declare_parameter('lockstep', False).value)
+        if not 10.0 <= self.rate_hz <= 5000.0:
+            raise ParameterError(f'rate_hz must be in [10, 5000] Hz, got {self.rate_hz}')
+        self.period = 1.0 / self.rate_hz
+        self.sample = _shaped(ACTUATOR_NAMES, position=True, velocity=True, effort=True)
+        self.sample_stamp_ns = None
+        self.answered = True
+        self.last_tick_ns = None
+        self.cycles = 0
+        self.deadline_hits = 0
+        self.deadline_misses = 0
+        self.latencies = []
+        self.jitters = []
+        self._cycles_at_report = 0
+        self._last_report_ns = self.now_ns()
+        self.publisher = self.create_publisher(JointState, TOPICS[0], LOOP_QOS)
+        self.create_subscription(JointState, TOPICS[-1], self.on_answer, LOOP_QOS)
+        self._diagnostics = self.create_publisher(
+            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
+        self.create_timer(LOCKSTEP_RESTART if self.lockstep else self.period, self.on_timer)
+
+    def now_ns(self):
+        """Return the node clock's time in ns, read as the plant reads it."""
+        return self.get_clock().now().nanoseconds
+
+    def on_answer(self, msg):
+        """Account the deadline and latency of the sample the answer carries the stamp of."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        now = self.now_ns()
+        if stamp == self.sample_stamp_ns and not self.answered:
+            self.answered = True
+            self.latencies.append((now - stamp) * 1e-9)
+            if self.lockstep:
+                self.tick(now)
+
+    def on_timer(self):
+        """Publish the next sample (in lockstep: only to restart an unanswered ring)."""
+        now = self.now_ns()
+        if self.lockstep:
+            if self.last_tick_ns is None or (now - self.last_tick_ns) * 1e-9 > LOCKSTEP_RESTART:
+                self.answered = True
+                self.tick(now)
+            return
+        self.tick(now)
+
+    def tick(self, now):
+        """Count the previous sample a hit or a miss, then publish a new one stamped now."""
+        if self.last_tick_ns is not None and not self.lockstep:
+            self.jitters.append(abs((now - self.last_tick_ns) * 1e-9 - self.period))
+        self.last_tick_ns = now
+        if self.sample_stamp_ns is not None:
+            if self.answered:
+                self.deadline_hits += 1
+            else:
+                self.deadline_misses += 1
+        self.cycles += 1
+        self.sample_stamp_ns = now
+        self.answered = False
+        self.sample.header.stamp = stamp_from_ns(now)
+        self.publisher.publish(self.sample)
+
+    def publish_diagnostics(self):
+        """Publish the plant's keys: rate, deadline hit rate, latency and jitter percentiles."""
+        now = self.now_ns()
+        elapsed = (now - self._last_report_ns) * 1e-9
+        rate = (self.cycles - self._cycles_at_report) / elapsed if elapsed > 0 else 0.0
+        self._last_report_ns, self._cycles_at_report = now, self.cycles
+        total = self.deadline_hits + self.deadline_misses
+        latencies, self.latencies = self.latencies, []
+        jitters, self.jitters = self.jitters, []
+        values = {'achieved_rate_hz': rate,
+                  'deadline_hit_rate': self.deadline_hits / total if total else 0.0,
+                  'deadline_misses': self.deadline_misses, 'lockstep': self.lockstep}
+        self.deadline_hits = self.deadline_misses = 0
+        for name, data in (('latency', latencies), ('jitter', jitters)):
+            if data:
+                values.update({f'{name}_p50_ms': 1e3 * percentile(data, 50),
+                               f'{name}_p99_ms': 1e3 * percentile(data, 99),
+                               f'{name}_max_ms': 1e3 * max(data)})
+        level, message = ('OK', 'relaying') if latencies else ('ERROR', 'no answer in 1 s')
+        status = diagnostic_status(
+            self.get_fully_qualified_name(), 'relay_ring', level, message, values)
+        self._diagnostics.publish(diagnostic_array(now, [status]))
+
+
+class RingRelay(Node):
+    """Copy the stamp of each message into the next hop's message and forward it."""
+
+    HOP = 1
+    SHAPES = {1: ((JOINT_NAME,), True, True, True),  # like joint/state
+              2: ((JOINT_NAME,), False, False, True),  # like joint/effort_command
+              3: (ACTUATOR_NAMES, False, False, True)}  # like actuators/force_command
+
+    def __init__(self, **kwargs):
+        """Create the forward publisher and the input subscription of this hop."""
+        super().__init__(f'ring_relay_{self.HOP}', **kwargs)
+        names, position, velocity, effort = self.SHAPES[self.HOP]
+        self.out = _shaped(names, position, velocity, effort)
+        self.publisher = self.create_publisher(JointState, TOPICS[self.HOP], LOOP_QOS)
+        self.create_subscription(JointState, TOPICS[self.HOP - 1], self.on_message, LOOP_QOS)
+
+    def on_message(self, msg):
+        """Forward: the stamp of the input, nothing computed."""
+        self.out.header.stamp = msg.header.stamp
+        self.publisher.publish(self.out)
+
+
+class RingRelay1(RingRelay):
+    """Relay in the place of sensor_fusion."""
+
+    HOP = 1
+
+
+class RingRelay2(RingRelay):
+    """Relay in the place of joint_controller."""
+
+    HOP = 2
+
+
+class RingRelay3(RingRelay):
+    """Relay in the place of force_allocator."""
+
+    HOP = 3
+
+
+NODE_CLASSES = dict(zip(ROLES, (RingSource, RingRelay1, RingRelay2, RingRelay3), strict=True))
+
+
+def parse_args(argv=None):
+    """Return (options, ROS arguments) of the command line."""
+    argv = list(argv)
+    ros_args = []
+    if '--ros-args' in argv:
+        index = argv.index('--ros-args')
+        argv, ros_args = argv[:index], argv[index + 1:]
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip(),
+                                     allow_abbrev=False)
+    parser.add_argument('--layout', choices=LAYOUTS, default='composed',
+                        help='composed: the four nodes in this process; separate: one role')
+    parser.add_argument('--role', choices=ROLES, help='the node of this process (separate)')
+    parser.add_argument('--rate', type=float, default=500.0, help='source rate (Hz)')
+    parser.add_argument('--lockstep', action='store_true',
+                        help='send each sample as soon as the previous one is answered')
+    args = parser.parse_args(argv)
+    if args.layout == 'separate' and args.role is None:
+        parser.error('--layout separate needs --role')
+    if args.layout == 'composed' and args.role is not None:
+        parser.error('--role is for --layout separate')
+    if not 10.0 <= args.rate <= 5000.0:
+        parser.error(f'--rate must be in [10, 5000] Hz, got {args.rate}')
+    return args, ros_args
+
+
+def main(argv=None):
+    """Run the ring (composed) or one of its nodes (separate) until SIGINT or SIGTERM."""
+    args, ros_args = parse_args(sys.argv[1:] if argv is None else argv)
+    classes = list(NODE_CLASSES.values()) if args.layout == 'composed' \
+        else [NODE_CLASSES[args.role]]
+    lockstep = 'true' if args.lockstep else 'false'
+    run(classes, ['relay_ring', '--ros-args', '-p', f'rate_hz:={args.rate}',
+                  '-p', f'lockstep:={lockstep}', *ros_args])
+
+
+if __name__ == '__main__':
+    main()
