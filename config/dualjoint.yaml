@@ -25,6 +25,8 @@ hydraulic_plant:
     disturbance.start_time: 0.0        # s
     initial_angle: 0.785               # rad
     seed: 1
+    lockstep: false                    # true: simulated time (see config/lockstep.yaml)
+    lockstep_timeout: 1.0              # s (wall)
     input_timeout: 0.05                # s
 
 sensor_fusion:
@@ -63,4 +65,6 @@ reference_generator:
     amplitude: 0.3                     # rad
     frequency_hz: 0.5
     duration: 1.0                      # s
+    preview_horizon: 0.1               # s
+    preview_step: 0.002                # s (the plant period)
     rate_hz: 100.0

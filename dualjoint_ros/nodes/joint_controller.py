@@ -76,6 +76,8 @@ class JointControllerNode(DualJointNode):
         self.state_input = self.make_watchdog()
         self.reference_input = self.make_watchdog()
         self.reference = None
+        self.sim_time = self.get_parameter('use_sim_time').value
+        self.waiting = None  # lockstep: (stamp, reading) of a sample awaiting its reference
         self.last_stamp_ns = None
         self.safe = True
         self.last_error = 0.0
@@ -103,17 +105,33 @@ class JointControllerNode(DualJointNode):
         self.reference_input.set_timeout(self.params['input_timeout'])
 
     def on_reference(self, msg):
-        """Keep the latest reference preview."""
+        """Keep the latest reference preview; answer a sample that was waiting for it."""
         self.reference = reference_from_msg(msg)
         self.reference_input.arrived(self.now_ns())
+        if self.waiting is not None and self.reference.end_ns >= self.waiting[0]:
+            stamp, reading = self.waiting
+            self.waiting = None
+            self.answer(stamp, reading)
 
     def on_state(self, msg):
-        """Compute and publish the torque answering one joint/state sample."""
+        """
+        Compute and publish the torque answering one joint/state sample.
+
+        Under use_sim_time (lockstep) a sample beyond the latest reference preview waits for
+        the reference that covers it, so the answer never depends on which process ran first.
+        """
         stamp = stamp_to_ns(msg.header.stamp)
         reading = joint_reading_from_msg(msg)
+        self.state_input.arrived(self.now_ns())
+        if self.sim_time and (self.reference is None or self.reference.end_ns < stamp):
+            self.waiting = (stamp, reading)
+            return
+        self.answer(stamp, reading)
+
+    def answer(self, stamp, reading):
+        """Run the control law for one sample and publish its torque with the sample's stamp."""
         now = self.now_ns()
-        self.state_input.arrived(now)
-        if self.reference_input.check(now):
+        if not self.sim_time and self.reference_input.check(now):
             self._go_safe(now)
             return
         if self.safe:

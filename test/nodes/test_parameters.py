@@ -1,0 +1,178 @@
+"""Node parameters in-process: declared fully, loaded from YAML, refused with a reason."""
+
+import math
+from pathlib import Path
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.exceptions import ParameterException
+from rclpy.parameter import Parameter
+import yaml
+
+from dualjoint_ros.core.parameters import ParameterError
+from dualjoint_ros.nodes.system import NODE_CLASSES
+from dualjoint_ros.tools.parameter_table import markdown
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / 'config' / 'dualjoint.yaml'
+
+
+@pytest.fixture
+def context(domain_id):
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def make_node(context):
+    made = []
+
+    def make(node_class, **kwargs):
+        node = node_class(context=context, **kwargs)
+        made.append(node)
+        return node
+    yield make
+    for node in made:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('node_class', NODE_CLASSES, ids=lambda c: c.NODE_NAME)
+def test_every_parameter_is_declared_with_description_type_and_range(make_node, node_class):
+    node = make_node(node_class)
+    for param in node_class.PARAMS:
+        descriptor = node.describe_parameter(param.name)
+        assert descriptor.description, param.name
+        assert descriptor.read_only == param.read_only, param.name
+        assert node.get_parameter(param.name).value == param.default
+        if param.kind is float and param.low is not None:
+            assert descriptor.floating_point_range[0].from_value == param.low
+
+
+@pytest.mark.parametrize('node_class', NODE_CLASSES, ids=lambda c: c.NODE_NAME)
+def test_defaults_file_matches_the_declarations(make_node, node_class):
+    node = make_node(node_class, cli_args=['--ros-args', '--params-file', str(CONFIG)])
+    document = yaml.safe_load(CONFIG.read_text())
+    values = {**document['/**']['ros__parameters'],
+              **document[node_class.NODE_NAME]['ros__parameters']}
+    declared = {param.name: param for param in node_class.PARAMS}
+    for name, value in values.items():
+        if name in declared:
+            assert value == pytest.approx(declared[name].default), name
+            assert node.get_parameter(name).value == pytest.approx(value), name
+    missing = [name for name in declared if name not in values and not name.startswith('fault.')]
+    assert missing == []
+
+
+def _set(node, name, value):
+    return node.set_parameters([Parameter(name, value=value)])[0]
+
+
+@pytest.mark.parametrize('name, value, words', [
+    ('controller_type', 'lqr', ['controller_type', 'pd, pid, hinf']),
+    ('inertia_estimate', -1.0, ['inertia_estimate', 'out of range']),
+    ('inertia_estimate', math.nan, ['inertia_estimate']),
+    ('torque_limit', math.inf, ['torque_limit']),
+])
+def test_controller_refuses_invalid_values_with_a_reason(make_node, name, value, words):
+    from dualjoint_ros.nodes.joint_controller import JointControllerNode
+    node = make_node(JointControllerNode)
+    before = node.get_parameter(name).value
+    result = _set(node, name, value)
+    assert not result.successful
+    for word in words:
+        assert word in result.reason, result.reason
+    assert node.get_parameter(name).value == before
+    assert node.controller.settings['inertia_estimate'] == 0.71
+
+
+@pytest.mark.parametrize('name, value, expected', [('inertia_estimate', 'heavy', 'DOUBLE'),
+                                                   ('acceleration_feedforward', 1, 'BOOL'),
+                                                   ('controller_type', 2.0, 'STRING')])
+def test_wrong_type_is_refused_through_the_parameter_service(make_node, probe, name, value,
+                                                             expected):
+    """
+    The path `ros2 param set` takes: the set_parameters service of a spinning node.
+
+    Type errors are refused by rclpy's own descriptor check, whose reason names the expected
+    type (the parameter is the one the user just named).
+    """
+    import threading
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    from dualjoint_ros.nodes.joint_controller import JointControllerNode
+    node = make_node(JointControllerNode)
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin():
+        while spinning.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        result, = probe.set_parameters('joint_controller', {name: value})
+        assert not result.successful
+        assert 'Wrong parameter type' in result.reason and expected in result.reason
+        kept = probe.get_parameters('joint_controller', [name])[name]
+        assert type(kept) is not type(value)
+    finally:
+        spinning.clear()
+        thread.join(5)
+        executor.shutdown()
+
+
+def test_read_only_parameter_cannot_change_live(make_node):
+    from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
+    node = make_node(HydraulicPlantNode)
+    result = _set(node, 'rate_hz', 1000.0)
+    assert not result.successful and 'read-only' in result.reason
+
+
+def test_live_change_reaches_the_core_at_once(make_node):
+    from dualjoint_ros.nodes.joint_controller import JointControllerNode
+    node = make_node(JointControllerNode)
+    assert _set(node, 'controller_type', 'hinf').successful
+    assert _set(node, 'hinf.omega_a', 20.0).successful
+    assert node.controller.controller_type == 'hinf'
+    assert node.controller.settings['omega_a'] == 20.0
+
+
+def test_allocator_checks_the_mode_with_the_core(make_node):
+    from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
+    node = make_node(ForceAllocatorNode)
+    result = _set(node, 'mode', 'three_norm')
+    assert not result.successful and 'two_norm' in result.reason
+    assert _set(node, 'mode', 'inf_norm').successful
+    assert node.params['mode'] == 'inf_norm'
+
+
+def test_bad_params_file_fails_at_start_naming_the_parameter(context, tmp_path):
+    from dualjoint_ros.nodes.joint_controller import JointControllerNode
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('joint_controller:\n  ros__parameters:\n    controller_type: lqr\n')
+    with pytest.raises((ParameterError, ParameterException), match='controller_type'):
+        JointControllerNode(context=context, cli_args=['--ros-args', '--params-file', str(bad)])
+
+
+def test_out_of_range_params_file_fails_at_start(context, tmp_path):
+    from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('hydraulic_plant:\n  ros__parameters:\n    inertia: -0.5\n')
+    with pytest.raises((ParameterError, ParameterException), match='inertia'):
+        HydraulicPlantNode(context=context, cli_args=['--ros-args', '--params-file', str(bad)])
+
+
+def test_readme_parameter_tables_are_current():
+    readme = (ROOT / 'README.md').read_text()
+    begin, end = '<!-- parameters:begin -->\n', '<!-- parameters:end -->'
+    assert begin in readme and end in readme
+    current = readme.split(begin, 1)[1].split(end, 1)[0].strip()
+    assert current == markdown().strip(), (
+        'README parameter tables are stale: regenerate with '
+        'python -m dualjoint_ros.tools.parameter_table')

@@ -1,0 +1,306 @@
+"""
+The five executables as separate processes over DDS, as a user runs them.
+
+One system is started for the module (starting five Python processes costs seconds); the tests
+run in file order against it: flow at rate, step settling, live parameters, malformed input,
+then the watchdog.  Each test that needs a fresh system starts its own on another domain.
+"""
+
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import time
+
+import pytest
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from ros_helpers import next_domain_id, Probe, Processes, wait_until
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from msg_adapters import joint_reading_from_msg, stamp_to_ns
+
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = str(ROOT / 'config' / 'dualjoint.yaml')
+NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
+         'reference_generator')
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
+                        reliability=ReliabilityPolicy.RELIABLE)
+
+
+def start_system(processes, *ros_args, label=''):
+    """Start the five nodes, each its own process, with the default parameter file."""
+    return {name: processes.start(name, '--params-file', CONFIG, *ros_args, label=label + name)
+            for name in NODES}
+
+
+def diagnostics_of(probe):
+    """Return a dict node name -> (level byte, message, key/values), updated live."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    latest = {}
+
+    def keep(msg):
+        for status in msg.status:
+            latest[status.name] = (status.level, status.message,
+                                   {kv.key: kv.value for kv in status.values})
+    probe.node.create_subscription(DiagnosticArray, '/diagnostics', keep, 50)
+    return latest
+
+
+def all_ok(diagnostics, namespace=''):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    return all(diagnostics.get(f'{namespace}/{name}', (None,))[0] == DiagnosticStatus.OK
+               for name in NODES)
+
+
+@pytest.fixture(scope='module')
+def system(tmp_path_factory):
+    domain = next_domain_id()
+    processes = Processes(domain, tmp_path_factory.mktemp('system'))
+    probe = Probe(domain)
+    try:
+        started = start_system(processes)
+        diagnostics = diagnostics_of(probe)
+        truth = probe.collect(JointState, 'joint/true_state', RECORD_QOS)
+        assert wait_until(lambda: all_ok(diagnostics), 60), diagnostics
+        yield {'processes': processes, 'probe': probe, 'nodes': started,
+               'diagnostics': diagnostics, 'truth': truth}
+    finally:
+        probe.close()
+        processes.stop_all()
+
+
+def test_samples_flow_at_the_plant_rate(system):
+    truth = system['truth']
+    before, start = len(truth), time.monotonic()
+    time.sleep(3.0)
+    rate = (len(truth) - before) / (time.monotonic() - start)
+    assert rate > 0.8 * 500.0, f'{rate:.0f} Hz received of 500 Hz'
+    stamps = [stamp_to_ns(msg.header.stamp) for msg in truth[-500:]]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+
+
+def test_closed_loop_settles_a_step_within_one_milliradian(system):
+    probe, truth = system['probe'], system['truth']
+    results = probe.set_parameters(
+        'reference_generator', {'profile': 'step', 'offset': 0.785, 'amplitude': 0.2})
+    assert all(result.successful for result in results), results
+    time.sleep(5.0)
+    end = stamp_to_ns(truth[-1].header.stamp)
+    settled = [joint_reading_from_msg(msg).gamma for msg in truth
+               if stamp_to_ns(msg.header.stamp) > end - 500_000_000]
+    errors = [abs(gamma - 0.985) for gamma in settled]
+    assert len(settled) > 100
+    assert max(errors) < 1e-3, f'max error {1e3 * max(errors):.3f} mrad over the last 0.5 s'
+
+
+def test_live_parameter_change_takes_effect(system):
+    probe, diagnostics = system['probe'], system['diagnostics']
+    result, = probe.set_parameters('joint_controller', {'controller_type': 'hinf'})
+    assert result.successful, result.reason
+    assert probe.get_parameters('joint_controller', ['controller_type']) == {
+        'controller_type': 'hinf'}
+    assert wait_until(lambda: diagnostics['/joint_controller'][2].get('controller_type')
+                      == 'hinf', 5)
+
+
+def test_invalid_parameter_is_refused_with_its_reason_and_the_node_keeps_running(system):
+    probe = system['probe']
+    result, = probe.set_parameters('joint_controller', {'inertia_estimate': -1.0})
+    assert not result.successful
+    assert 'inertia_estimate' in result.reason and 'out of range' in result.reason
+    result, = probe.set_parameters('force_allocator', {'mode': 'three_norm'})
+    assert not result.successful and 'two_norm' in result.reason
+    assert probe.get_parameters('joint_controller', ['inertia_estimate']) == {
+        'inertia_estimate': 0.71}
+    assert all(process.poll() is None for process in system['nodes'].values())
+
+
+def _bad_joint_states():
+    def state(names, position=(), velocity=(), effort=(), stamp=1):
+        msg = JointState(name=list(names), position=list(position), velocity=list(velocity),
+                         effort=list(effort))
+        msg.header.stamp.sec = stamp
+        return msg
+    return [
+        ('actuators/state', state(['actuator_1', 'actuator_2'], [0.2, 0.21], [math.nan, 0.0],
+                                  [0.0, 0.0])),
+        ('actuators/state', state(['actuator_1'], [0.2], [0.0], [0.0])),
+        ('actuators/state', state(['actuator_1', 'actuator_2'], [0.2, 0.21], [0.0, 0.0],
+                                  [0.0, 0.0], stamp=0)),
+        ('joint/state', state(['joint'], [math.inf], [0.0], [0.0])),
+        ('joint/state', state(['elbow'], [0.5], [0.0], [0.0])),
+        ('joint/effort_command', state(['joint'], effort=[math.nan])),
+        ('joint/effort_command', state(['joint'], effort=[1.0, 2.0])),
+        ('actuators/force_command', state(['actuator_1', 'actuator_2'], effort=[math.inf, 0.0])),
+        ('actuators/force_command', state([], effort=[])),
+    ]
+
+
+def test_malformed_messages_are_dropped_counted_and_survived(system):
+    probe, diagnostics = system['probe'], system['diagnostics']
+    outputs = {topic: probe.collect(JointState, topic, RECORD_QOS) for topic in (
+        'joint/state', 'joint/effort_command', 'actuators/force_command')}
+    publishers = {}
+    for topic, msg in _bad_joint_states():
+        publisher = publishers.setdefault(topic, probe.publisher(JointState, topic))
+        for _ in range(5):
+            publisher.publish(msg)
+            time.sleep(0.01)
+    bad_reference = JointTrajectory(joint_names=['joint'], points=[])
+    bad_reference.header.stamp.sec = 1
+    reference = probe.publisher(JointTrajectory, 'joint/reference')
+    nan_point = JointTrajectory(joint_names=['joint'], points=[
+        JointTrajectoryPoint(positions=[math.nan])])
+    nan_point.header.stamp.sec = 1
+    for msg in (bad_reference, nan_point):
+        for _ in range(5):
+            reference.publish(msg)
+            time.sleep(0.01)
+
+    def dropped(name):
+        values = diagnostics.get(f'/{name}', (None, '', {}))[2]
+        return int(values.get('dropped_messages', '0'))
+    assert wait_until(lambda: all(dropped(name) > 0 for name in NODES[:4]), 5), {
+        name: dropped(name) for name in NODES}
+    assert all(process.poll() is None for process in system['nodes'].values())
+    for topic, received in outputs.items():
+        published_by_nodes = [msg for msg in received if msg.header.stamp.sec > 1]  # not ours
+        assert published_by_nodes, topic
+        for msg in published_by_nodes:
+            assert all(math.isfinite(v) for v in (*msg.position, *msg.velocity, *msg.effort))
+
+
+def test_watchdog_goes_safe_and_recovers_by_itself(system):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    diagnostics, truth = system['diagnostics'], system['truth']
+    allocator = system['nodes']['force_allocator']
+    os.kill(allocator.pid, signal.SIGSTOP)
+    try:
+        assert wait_until(lambda: diagnostics['/hydraulic_plant'][0] == DiagnosticStatus.ERROR,
+                          5), diagnostics['/hydraulic_plant']
+        time.sleep(0.3)
+        torque = [abs(joint_reading_from_msg(msg).torque) for msg in truth[-50:]]
+        assert max(torque) < 0.5, f'actuator torque {max(torque):.2f} N m with valves centred'
+    finally:
+        os.kill(allocator.pid, signal.SIGCONT)
+    assert wait_until(lambda: diagnostics['/hydraulic_plant'][0] == DiagnosticStatus.OK, 5)
+    assert wait_until(lambda: all_ok(diagnostics), 5), diagnostics
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_every_executable_exits_cleanly_on_signal(processes, sig):
+    started = [processes.start(name) for name in (*NODES, 'system')]
+    time.sleep(4.0)
+    assert all(process.poll() is None for process in started)
+    codes = {process.label: processes.stop(process, sig) for process in started}
+    assert codes == {process.label: 0 for process in started}, {
+        process.label: processes.log(process)[-500:] for process in started}
+
+
+def test_bad_params_file_makes_the_executable_exit_naming_the_parameter(processes, tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('joint_controller:\n  ros__parameters:\n    pid.pole: -5.0\n')
+    process = processes.start('joint_controller', '--params-file', str(bad))
+    assert process.wait(30) == 1
+    assert 'pid.pole' in processes.log(process)
+
+
+def test_second_namespaced_instance_runs_without_crosstalk(processes, domain_id):
+    start_system(processes)
+    start_system(processes, '-r', '__ns:=/joint2', label='joint2_')
+    probe = Probe(domain_id)
+    try:
+        diagnostics = diagnostics_of(probe)
+        assert wait_until(lambda: all_ok(diagnostics) and all_ok(diagnostics, '/joint2'), 60)
+        first = probe.collect(JointState, '/joint/true_state', RECORD_QOS)
+        second = probe.collect(JointState, '/joint2/joint/true_state', RECORD_QOS)
+        results = probe.set_parameters('/joint2/reference_generator',
+                                       {'profile': 'step', 'amplitude': 0.2})
+        assert all(result.successful for result in results), results
+        time.sleep(4.0)
+        gamma_1 = joint_reading_from_msg(first[-1]).gamma
+        gamma_2 = joint_reading_from_msg(second[-1]).gamma
+        assert abs(gamma_1 - 0.785) < 2e-3 and abs(gamma_2 - 0.985) < 5e-3, (gamma_1, gamma_2)
+        assert probe.get_parameters('/reference_generator', ['profile']) == {'profile': 'hold'}
+    finally:
+        probe.close()
+
+
+WINDOW = (4_000_000_000, 8_000_000_000)  # ns of simulated time compared between two runs
+
+
+def _lockstep_run(tmp_path, label):
+    domain = next_domain_id()
+    processes = Processes(domain, tmp_path)
+    probe = Probe(domain)
+    try:
+        truth = probe.collect(JointState, 'joint/true_state', RECORD_QOS)
+        sine = tmp_path / f'{label}_sine.yaml'
+        sine.write_text('reference_generator:\n  ros__parameters:\n    profile: sine\n')
+        for name in NODES:
+            processes.start(name, '--params-file', CONFIG, '--params-file',
+                            str(ROOT / 'config' / 'lockstep.yaml'), '--params-file', str(sine),
+                            label=f'{label}_{name}')
+        assert wait_until(lambda: truth and stamp_to_ns(truth[-1].header.stamp) > WINDOW[1],
+                          120), len(truth)
+        samples = {stamp_to_ns(msg.header.stamp): tuple(msg.position) + tuple(msg.velocity)
+                   for msg in truth}
+        return {stamp: value for stamp, value in samples.items()
+                if WINDOW[0] <= stamp <= WINDOW[1]}
+    finally:
+        probe.close()
+        processes.stop_all()
+
+
+def test_lockstep_runs_repeat_sample_for_sample_and_track_the_sine(tmp_path):
+    first = _lockstep_run(tmp_path, 'first')
+    second = _lockstep_run(tmp_path, 'second')
+    common = sorted(set(first) & set(second))
+    assert len(common) > 1800, f'only {len(common)} of 2000 samples received in both runs'
+    differing = [stamp for stamp in common if first[stamp] != second[stamp]]
+    assert differing == [], f'{len(differing)} of {len(common)} samples differ'
+    period = 2_000_000
+    assert all(stamp % period == 0 for stamp in common)
+    errors = [0.785 + 0.3 * math.sin(2 * math.pi * 0.5 * stamp * 1e-9) - first[stamp][0]
+              for stamp in common]
+    rms = math.sqrt(sum(e * e for e in errors) / len(errors))
+    assert rms < 5e-3, f'sine tracking RMS {1e3 * rms:.2f} mrad'
+
+
+def test_start_script_stops_every_node_with_no_orphans(tmp_path, domain_id):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        log_dir = tmp_path / sig.name
+        script = subprocess.Popen(
+            ['bash', str(ROOT / 'scripts' / 'start_system.sh'), '--params-file', CONFIG,
+             '--log-dir', str(log_dir)], env=env, start_new_session=True,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            pids_file = log_dir / 'pids'
+            assert wait_until(lambda: pids_file.exists()
+                              and len(pids_file.read_text().split('\n')) > len(NODES), 10)
+            pids = [int(line.split()[1]) for line in pids_file.read_text().splitlines()]
+            time.sleep(3.0)
+            script.send_signal(sig)
+            assert script.wait(15) == 0
+        finally:
+            if script.poll() is None:
+                os.killpg(script.pid, signal.SIGKILL)
+        orphans = [pid for pid in pids if _alive(pid)]
+        assert orphans == [], script.stdout.read()
+        node_processes = subprocess.run(['pgrep', '-f', f'--log-dir {log_dir}'],
+                                        capture_output=True, text=True).stdout.split()
+        assert node_processes == []
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f'/proc/{pid}/stat').read_text().split()[2] != 'Z'

@@ -1,0 +1,152 @@
+"""Test helpers: an isolated DDS domain per test, processes always cleaned up, a probe node."""
+
+import itertools
+import os
+import signal
+import subprocess
+import time
+
+from ament_index_python.packages import get_package_prefix
+
+_DOMAINS = itertools.count()
+
+
+def next_domain_id():
+    """Return a ROS_DOMAIN_ID of this test run's own (scripts/test sets the base)."""
+    base = int(os.environ.get('ROS_DOMAIN_ID', '100'))
+    return 1 + (base + next(_DOMAINS)) % 200
+
+
+def executable(name):
+    """Return the installed executable of dualjoint_ros, found as ros2 run finds it."""
+    return os.path.join(get_package_prefix('dualjoint_ros'), 'lib', 'dualjoint_ros', name)
+
+
+class Processes:
+    """Start executables on one domain; stop them all (SIGINT, then SIGKILL) at the end."""
+
+    def __init__(self, domain_id, log_dir):
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
+                        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+        self.log_dir = log_dir
+        self.started = []
+
+    def start(self, name, *ros_args, label=None, command=None):
+        """Start an executable with --ros-args ros_args; output goes to a log file."""
+        label = label or name
+        log = open(self.log_dir / f'{label}.log', 'w')
+        argv = command or [executable(name)]
+        if ros_args:
+            argv = [*argv, '--ros-args', *ros_args]
+        process = subprocess.Popen(argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                   start_new_session=True)
+        process.label, process.log_path = label, self.log_dir / f'{label}.log'
+        self.started.append(process)
+        return process
+
+    def log(self, process):
+        """Return everything the process has logged so far."""
+        return process.log_path.read_text()
+
+    def stop(self, process, sig=signal.SIGINT, timeout=10.0):
+        """Signal a process group and return its exit code (SIGKILL after timeout)."""
+        if process.poll() is None:
+            try:
+                os.killpg(process.pid, sig)
+            except ProcessLookupError:
+                pass
+        try:
+            return process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            return process.wait(5)
+
+    def stop_all(self):
+        for process in reversed(self.started):
+            self.stop(process)
+
+
+def wait_until(predicate, timeout, step=0.05):
+    """Poll predicate until it is true or timeout s pass; return its last value."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(step)
+    return predicate()
+
+
+class Probe:
+    """A test-side rclpy node in a private Context on a given domain, spun in a thread."""
+
+    def __init__(self, domain_id, namespace='/'):
+        import threading
+
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node('test_probe', namespace=namespace, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._running = True
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        while self._running:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def collect(self, msg_type, topic, qos=None):
+        """Subscribe and return the list the messages are appended to."""
+        from dualjoint_ros.nodes.base import LOOP_QOS
+
+        received = []
+        self.node.create_subscription(msg_type, topic, received.append, qos or LOOP_QOS)
+        return received
+
+    def publisher(self, msg_type, topic, qos=None):
+        from dualjoint_ros.nodes.base import LOOP_QOS
+
+        return self.node.create_publisher(msg_type, topic, qos or LOOP_QOS)
+
+    def _call(self, future, timeout):
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.01)
+        assert future.done(), 'parameter service call timed out'
+        return future.result()
+
+    def parameter_client(self, node_name, timeout=15.0):
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = AsyncParameterClient(self.node, node_name)
+        assert client.wait_for_services(timeout_sec=timeout), f'{node_name} services not found'
+        return client
+
+    def set_parameters(self, node_name, values, timeout=10.0):
+        """Set parameters through the parameter services (as ros2 param set does)."""
+        from rclpy.parameter import Parameter
+
+        client = self.parameter_client(node_name)
+        future = client.set_parameters(
+            [Parameter(name, value=value) for name, value in values.items()])
+        return self._call(future, timeout).results
+
+    def get_parameters(self, node_name, names, timeout=10.0):
+        from rclpy.parameter import parameter_value_to_python
+
+        client = self.parameter_client(node_name)
+        values = self._call(client.get_parameters(list(names)), timeout).values
+        return {name: parameter_value_to_python(v) for name, v in zip(names, values)}
+
+    def close(self):
+        self._running = False
+        self._thread.join(5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
