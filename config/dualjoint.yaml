@@ -25,6 +25,8 @@ hydraulic_plant:
     disturbance.start_time: 0.0        # s
     initial_angle: 0.785               # rad
     seed: 1
+    link.drop_fraction: 0.0            # injected loss of force commands
+    link.delay: 0.0                    # s, injected delay of force commands
     lockstep: false                    # true: simulated time (see config/lockstep.yaml)
     lockstep_timeout: 1.0              # s (wall)
     input_timeout: 0.05                # s

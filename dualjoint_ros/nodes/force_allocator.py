@@ -6,12 +6,19 @@ the command's stamp.  The torque of a sample is allocated with the Jacobian of t
 a command that arrives before the joint/state of its stamp waits for it (the two come from
 different nodes, in either order), so the result never depends on arrival order.  With one
 actuator declared failed (``failed_actuator``) all torque goes to the other, f = tau / j_healthy
-within the force limit.  Watchdog: a stale effort command or joint/state gives zero forces
-(ERROR), published as a safe output (header.frame_id ``safe_output``) that answers no sample.
+within the force limit; with ``fault.auto_detect`` the allocator also watches actuators/state and
+declares an actuator failed when its measured force misses what its command should give
+(core.actuator_health), latched until the ``~/clear_actuator_faults`` service
+(std_srvs/Trigger) is called.  Near the healthy actuator's dead centre its moment arm cannot
+carry the torque: the allocator says so on /diagnostics (ERROR).  Watchdog: a stale effort
+command or joint/state gives zero forces (ERROR), published as a safe output (header.frame_id
+``safe_output``) that answers no sample.
 """
 
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
+from dualjoint_ros.core.actuator_health import ActuatorHealthMonitor, HealthError
 from dualjoint_ros.core.allocation import allocate, allocate_single, AllocationError, MODES
 from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.core.signals import ForceCommand
@@ -24,6 +31,7 @@ from dualjoint_ros.nodes.base import (
     run,
 )
 from msg_adapters import (
+    actuator_reading_from_msg,
     effort_from_msg,
     force_command_to_msg,
     is_safe_output,
@@ -33,6 +41,16 @@ from msg_adapters import (
 
 WATCHDOG_PERIOD = 0.01  # s
 FAILED_ACTUATOR_CHOICES = ('none', 'actuator_1', 'actuator_2')
+
+
+def _health(params):
+    """Return the ActuatorHealthMonitor the fault.* parameters describe."""
+    try:
+        return ActuatorHealthMonitor(
+            params['fault.force_tolerance'], params['fault.relative_tolerance'],
+            params['fault.detect_samples'])
+    except HealthError as error:
+        raise ParameterError(str(error)) from None
 
 
 class ForceAllocatorNode(DualJointNode):
@@ -51,6 +69,14 @@ class ForceAllocatorNode(DualJointNode):
               low=1.0, high=100000.0),
         Param('failed_actuator', 'none', 'Actuator known to have failed: all torque goes to '
               'the other', choices=FAILED_ACTUATOR_CHOICES),
+        Param('fault.auto_detect', True, 'Declare an actuator failed when its measured force '
+              'misses its command (latched until ~/clear_actuator_faults)'),
+        Param('fault.force_tolerance', 25.0, 'Absolute part of the allowed force miss', 'N',
+              low=0.1, high=10000.0),
+        Param('fault.relative_tolerance', 0.3, 'Relative part of the allowed force miss '
+              '(fraction of the expected force)', low=0.01, high=10.0),
+        Param('fault.detect_samples', 25, 'Consecutive missing samples before an actuator is '
+              'declared failed', 'samples', low=1, high=100000),
         INPUT_TIMEOUT,
     )
 
@@ -65,14 +91,19 @@ class ForceAllocatorNode(DualJointNode):
         self.pending = None  # (stamp, tau) of a command waiting for its joint/state
         self.saturations = 0
         self.weak_arm = 0
-        self.last_allocation = None
+        self.health = _health(self.params)
+        self.sent = (0.0, 0.0)  # the last forces sent: held by the plant until its next sample
+        self.measured_stamp_ns = None
         self.publisher = self.create_publisher(JointState, 'actuators/force_command', LOOP_QOS)
         self.subscribe(JointState, 'joint/state', self.on_state)
         self.subscribe(JointState, 'joint/effort_command', self.on_effort)
+        self.subscribe(JointState, 'actuators/state', self.on_actuators)
+        self.create_service(Trigger, '~/clear_actuator_faults', self.on_clear_faults)
         self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
     def validate_configuration(self, params):
         """Check the allocation settings with the core (it names the bad one)."""
+        _health(params)
         geometry = geometry_from(params)
         j_1, j_2 = geometry.jacobian(geometry.psi / 2.0)
         try:
@@ -82,7 +113,9 @@ class ForceAllocatorNode(DualJointNode):
             raise ParameterError(str(error)) from None
 
     def apply_parameters(self, changed):
-        """Allocation settings are read at every sample; only the timeouts need updating."""
+        """Allocation settings are read at every sample; rebuild the fault monitor if tuned."""
+        if any(name.startswith('fault.') and name != 'fault.auto_detect' for name in changed):
+            self.health = _health(self.params)
         self.state_input.set_timeout(self.params['input_timeout'])
         self.command_input.set_timeout(self.params['input_timeout'])
 
@@ -116,16 +149,52 @@ class ForceAllocatorNode(DualJointNode):
         self.cycles += 1
         self.publish(self.publisher, force_command_to_msg, command, stamp)
 
+    def on_actuators(self, msg):
+        """Compare the measured forces with the commands that produced them."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        reading = actuator_reading_from_msg(msg)
+        if self.measured_stamp_ns is not None and self.params['fault.auto_detect']:
+            self.health.update(self.sent, (reading.force_1, reading.force_2),
+                               (stamp - self.measured_stamp_ns) * 1e-9)
+        self.measured_stamp_ns = stamp
+
+    def on_clear_faults(self, request, response):
+        """Trust both actuators again (~/clear_actuator_faults)."""
+        was = self.detected_failures()
+        self.health.clear()
+        response.success = True
+        response.message = f'cleared {", ".join(was) if was else "nothing (no latched fault)"}'
+        self.get_logger().info(response.message)
+        return response
+
+    def detected_failures(self):
+        """Return the names of the actuators the monitor has declared failed."""
+        return [f'actuator_{index + 1}' for index in (0, 1) if self.health.failed[index]]
+
+    def failed_actuators(self):
+        """Return the failed actuators: declared by parameter or detected."""
+        failed = set(self.detected_failures()) if self.params['fault.auto_detect'] else set()
+        if self.params['failed_actuator'] != 'none':
+            failed.add(self.params['failed_actuator'])
+        return sorted(failed)
+
     def allocate(self, tau):
         """Return the ForceCommand for torque tau at the latest joint angle."""
+        command = self._allocate(tau)
+        self.sent = (command.force_1, command.force_2)
+        return command
+
+    def _allocate(self, tau):
         params = self.params
         j_1, j_2 = self.geometry.jacobian(self.gamma)
-        failed = params['failed_actuator']
+        failed_list = self.failed_actuators()
+        if len(failed_list) == 2:
+            return ForceCommand(0.0, 0.0)
+        failed = failed_list[0] if failed_list else 'none'
         if failed == 'none':
             allocation = allocate(
                 j_1, j_2, self.gamma, tau, params['mode'], params['force_limit'],
                 params['blend_weight'], params['preload_force'])
-            self.last_allocation = allocation
             self.saturations += allocation.saturated
             return ForceCommand(allocation.f_1, allocation.f_2)
         healthy_j = j_2 if failed == 'actuator_1' else j_1
@@ -143,6 +212,7 @@ class ForceAllocatorNode(DualJointNode):
             self._zero_forces(now)
 
     def _zero_forces(self, now_ns):
+        self.sent = (0.0, 0.0)
         if now_ns:  # under use_sim_time and before the first /clock, there is no time to stamp
             self.publish(self.publisher, force_command_to_msg, ForceCommand(0.0, 0.0), now_ns,
                          True)
@@ -159,8 +229,15 @@ class ForceAllocatorNode(DualJointNode):
             if watch.check(now_ns)]
         if stale:
             return 'ERROR', f'zero force: {" and ".join(stale)} stale or never received', values
-        failed = self.params['failed_actuator']
-        if failed != 'none':
+        failed_list = self.failed_actuators()
+        if failed_list:
+            values['failed_actuators'] = ', '.join(failed_list)
+            values.update({f'fault_{index + 1}': reason
+                           for index, reason in enumerate(self.health.reasons) if reason})
+        if len(failed_list) == 2:
+            return 'ERROR', 'both actuators failed: zero force', values
+        if failed_list:
+            failed = failed_list[0]
             if self.weak_arm:
                 values['weak_moment_arm_samples'] = self.weak_arm
                 self.weak_arm = 0

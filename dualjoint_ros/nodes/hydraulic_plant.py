@@ -17,12 +17,15 @@ tick advances it by the time that really elapsed since the previous tick (at mos
 s), so a late timer delays the samples but never slows the physics down against the reference.
 """
 
+from collections import deque
 import math
+import random
 
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from dualjoint_ros.core.hydraulics import FORCE_MODELS
+from dualjoint_ros.core.metrics import percentile
 from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.core.plant import (
     ACTUATOR_FAULT_MODES,
@@ -42,7 +45,6 @@ from dualjoint_ros.nodes.base import (
     LOOP_QOS,
     run,
 )
-from dualjoint_ros.tools.statistics import percentile
 from msg_adapters import (
     actuator_reading_to_msg,
     force_command_from_msg,
@@ -137,6 +139,10 @@ class HydraulicPlantNode(DualJointNode):
         Param('initial_angle', 0.785, 'Joint angle at start', 'rad', low=-3.2, high=3.2,
               read_only=True),
         Param('seed', 1, 'Seed of the sensor noise', low=0, high=2**31 - 1, read_only=True),
+        Param('link.drop_fraction', 0.0, 'Injected link fault: fraction of incoming force '
+              'commands lost', low=0.0, high=1.0),
+        Param('link.delay', 0.0, 'Injected link fault: delay added to every incoming force '
+              'command (real-time mode only)', 's', low=0.0, high=10.0),
         Param('lockstep', False, 'Simulated time: publish /clock and advance one period only '
               'when the force command answering the latest sample has arrived (other nodes '
               'then need use_sim_time)', read_only=True),
@@ -161,6 +167,9 @@ class HydraulicPlantNode(DualJointNode):
         self.deadline_misses = 0
         self.latencies = []
         self.jitters = []
+        self.link_random = random.Random(self.params['seed'])
+        self.link_dropped = 0
+        self.delayed = deque()
         self.state_publisher = self.create_publisher(JointState, 'actuators/state', LOOP_QOS)
         self.truth_publisher = self.create_publisher(JointState, 'joint/true_state', LOOP_QOS)
         self.subscribe(JointState, 'actuators/force_command', self.on_force_command)
@@ -204,15 +213,32 @@ class HydraulicPlantNode(DualJointNode):
                 self.params[f'fault.actuator_{index}.magnitude'])
 
     def on_force_command(self, msg):
-        """Hold the new force command; account the deadline and latency of its sample."""
+        """Take a force command, through the injected link faults (loss, delay) if any."""
         stamp = stamp_to_ns(msg.header.stamp)
         command = force_command_from_msg(msg)
+        safe = is_safe_output(msg)
+        if self.link_random.random() < self.params['link.drop_fraction']:
+            self.link_dropped += 1
+            return
+        delay = self.params['link.delay']
+        if delay > 0.0 and not self.lockstep:
+            self.delayed.append((self.now_ns() + int(delay * 1e9), stamp, command, safe))
+            return
+        self.accept_command(stamp, command, safe)
+
+    def _release_delayed(self, now):
+        while self.delayed and self.delayed[0][0] <= now:
+            _, stamp, command, safe = self.delayed.popleft()
+            self.accept_command(stamp, command, safe)
+
+    def accept_command(self, stamp, command, safe):
+        """Hold the new force command; account the deadline and latency of its sample."""
         now = self.now_ns()
         limit = self.params['force_limit']
         self.command = (max(-limit, min(limit, command.force_1)),
                         max(-limit, min(limit, command.force_2)))
         self.command_input.arrived(now)
-        if is_safe_output(msg) or stamp != self.sample_stamp_ns or self.answered:
+        if safe or stamp != self.sample_stamp_ns or self.answered:
             return
         self.answered = True
         self.deadline_hits += 1
@@ -231,6 +257,7 @@ class HydraulicPlantNode(DualJointNode):
             self.jitters.append(abs(elapsed - self.period))
             elapsed = min(max(elapsed, 0.0), MAX_CATCH_UP)
         self.last_tick_ns = now
+        self._release_delayed(now)
         if not self.answered:
             self.deadline_misses += 1
         self.step(elapsed, now)
@@ -294,14 +321,16 @@ class HydraulicPlantNode(DualJointNode):
                                f'{name}_max_ms': 1e3 * max(data)})
         if self.lockstep:
             values['lockstep_timeouts'] = self.lockstep_timeouts
+        if self.params['link.drop_fraction'] or self.params['link.delay']:
+            values['link_dropped_commands'] = self.link_dropped
         age = self.command_input.age(now_ns)
         values['command_age_s'] = 'never' if age is None else age
         if self.command_input.check(now_ns):
             return 'ERROR', 'valves centred (zero force): force command stale or never received', \
                 values
         faults = [f'{name}={self.params[name]}' for name in self.params
-                  if name.startswith('fault.') and name.endswith('.mode')
-                  and self.params[name] != 'none']
+                  if (name.startswith('fault.') and name.endswith('.mode')
+                      or name.startswith('link.')) and self.params[name] not in ('none', 0.0)]
         if faults:
             return 'WARN', 'injected faults: ' + ', '.join(faults), values
         return 'OK', 'simulating', values

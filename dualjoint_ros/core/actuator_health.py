@@ -1,0 +1,76 @@
+"""
+Actuator fault detection: measured force against what the force loop should deliver.
+
+Each actuator's expected force is its command passed through a first-order lag at
+``bandwidth_hz`` (the closed force loop, 50-100 Hz in the paper).  An actuator whose measured
+force misses the expected one by more than ``absolute_n + relative * |expected|`` for
+``detect_samples`` consecutive samples is declared failed: stuck valve, force collapsing to zero
+or reaching only a fraction of its command all show this way.  A failed actuator stays failed
+(latched) until ``clear()``: once the allocator stops using it, its command is zero and a
+collapsed actuator would look healthy again, so recovery is an operator's decision.
+"""
+
+import math
+
+__all__ = ['ActuatorHealthMonitor', 'HealthError']
+
+
+class HealthError(ValueError):
+    """A setting of the actuator health monitor is invalid."""
+
+
+def _positive(name, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+            math.isfinite(value) and value > 0):
+        raise HealthError(f'{name} must be a finite number > 0, got {value!r}')
+    return float(value)
+
+
+class ActuatorHealthMonitor:
+    """Per-sample comparison of commanded and measured forces of the two actuators."""
+
+    __slots__ = ('absolute_n', 'relative', 'detect_samples', 'failed', 'reasons', '_bandwidth',
+                 '_expected', '_misses')
+
+    def __init__(self, absolute_n=25.0, relative=0.3, detect_samples=25, bandwidth_hz=50.0):
+        """Validate the thresholds (N, fraction, samples, Hz) and start with both healthy."""
+        self.absolute_n = _positive('absolute_n', absolute_n)
+        self.relative = _positive('relative', relative)
+        if isinstance(detect_samples, bool) or not isinstance(detect_samples, int) or \
+                detect_samples < 1:
+            raise HealthError(f'detect_samples must be an integer >= 1, got {detect_samples!r}')
+        self.detect_samples = detect_samples
+        self._bandwidth = 2.0 * math.pi * _positive('bandwidth_hz', bandwidth_hz)
+        self.clear()
+
+    def clear(self):
+        """Declare both actuators healthy again (operator reset)."""
+        self.failed = [False, False]
+        self.reasons = ['', '']
+        self._expected = [0.0, 0.0]
+        self._misses = [0, 0]
+
+    def update(self, commands, measured, dt):
+        """
+        Take the commands in force over the last dt s and the forces measured at its end.
+
+        Returns the list [failed_1, failed_2].  dt <= 0 or non-finite input changes nothing.
+        """
+        if not (dt > 0.0 and math.isfinite(dt)) or not all(
+                math.isfinite(v) for v in (*commands, *measured)):
+            return self.failed
+        blend = 1.0 - math.exp(-self._bandwidth * dt)
+        for index in (0, 1):
+            expected = self._expected[index] + blend * (commands[index] - self._expected[index])
+            self._expected[index] = expected
+            miss = abs(measured[index] - expected)
+            if miss > self.absolute_n + self.relative * abs(expected):
+                self._misses[index] += 1
+            else:
+                self._misses[index] = 0
+            if not self.failed[index] and self._misses[index] >= self.detect_samples:
+                self.failed[index] = True
+                self.reasons[index] = (
+                    f'actuator_{index + 1} measured {measured[index]:.1f} N against '
+                    f'{expected:.1f} N expected for {self._misses[index]} samples')
+        return self.failed

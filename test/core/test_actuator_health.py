@@ -1,0 +1,72 @@
+"""Actuator fault detection from measured against commanded force."""
+
+import math
+
+import pytest
+
+from dualjoint_ros.core.actuator_health import ActuatorHealthMonitor, HealthError
+
+DT = 0.002
+
+
+def _lagged(command, samples, bandwidth_hz=100.0):
+    """Return the forces of a healthy 100 Hz force loop following a constant command."""
+    blend = 1.0 - math.exp(-2 * math.pi * bandwidth_hz * DT)
+    force, out = 0.0, []
+    for _ in range(samples):
+        force += blend * (command - force)
+        out.append(force)
+    return out
+
+
+def test_healthy_actuators_following_a_step_are_never_declared_failed():
+    monitor = ActuatorHealthMonitor()
+    for f_1, f_2 in zip(_lagged(400.0, 500), _lagged(-300.0, 500)):
+        assert monitor.update((400.0, -300.0), (f_1 + 0.5, f_2 - 0.5), DT) == [False, False]
+
+
+@pytest.mark.parametrize('fault', ['zero', 'stuck', 'fraction'])
+def test_a_failing_actuator_is_detected_in_detect_samples(fault):
+    monitor = ActuatorHealthMonitor(detect_samples=25)
+    healthy = _lagged(200.0, 1000)
+    for sample in range(200):
+        monitor.update((200.0, 200.0), (healthy[sample], healthy[sample]), DT)
+    measured_2 = {'zero': 0.0, 'stuck': 50.0, 'fraction': 0.4 * 200.0}[fault]
+    detected_at = None
+    for sample in range(200):
+        failed = monitor.update((200.0, 200.0), (200.0, measured_2), DT)
+        if failed[1] and detected_at is None:
+            detected_at = sample + 1
+    assert detected_at == 25
+    assert monitor.failed == [False, True]
+    assert 'actuator_2' in monitor.reasons[1]
+
+
+def test_a_failure_stays_latched_until_cleared():
+    monitor = ActuatorHealthMonitor(detect_samples=3)
+    for _ in range(3):
+        monitor.update((100.0, 100.0), (100.0, 0.0), DT)
+    assert monitor.failed[1]
+    for _ in range(100):  # commanded zero and reading zero: looks healthy, stays failed
+        monitor.update((100.0, 0.0), (100.0, 0.0), DT)
+    assert monitor.failed[1]
+    monitor.clear()
+    assert monitor.failed == [False, False] and monitor.reasons == ['', '']
+
+
+def test_bad_samples_change_nothing():
+    monitor = ActuatorHealthMonitor(detect_samples=1)
+    for dt, command, measured in ((0.0, (1.0, 1.0), (500.0, 500.0)),
+                                  (-DT, (1.0, 1.0), (500.0, 500.0)),
+                                  (DT, (math.nan, 1.0), (500.0, 500.0)),
+                                  (DT, (1.0, 1.0), (math.inf, 500.0))):
+        assert monitor.update(command, measured, dt) == [False, False]
+
+
+@pytest.mark.parametrize('kwargs, match', [({'absolute_n': 0.0}, 'absolute_n'),
+                                           ({'relative': math.nan}, 'relative'),
+                                           ({'detect_samples': 0}, 'detect_samples'),
+                                           ({'bandwidth_hz': -1.0}, 'bandwidth_hz')])
+def test_invalid_settings_are_refused(kwargs, match):
+    with pytest.raises(HealthError, match=match):
+        ActuatorHealthMonitor(**kwargs)
