@@ -1,16 +1,24 @@
-"""sensor_msgs/JointState <-> actuator readings, joint readings, torque and force commands."""
+"""
+sensor_msgs/JointState <-> actuator readings, joint readings, torque and force commands.
+
+Every ``*_to_msg`` takes an optional ``msg`` to fill instead of building a new message: a node
+that publishes every sample keeps one message per publisher and refills it (rclpy serialises on
+publish, so reuse is safe), which costs a tenth of constructing a JointState each time.
+"""
 
 import math
 
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Header
 
 from dualjoint_ros.core.signals import ActuatorReading, ForceCommand, JointReading
 from msg_adapters.errors import MessageError
-from msg_adapters.time import stamp_from_ns
 
 ACTUATOR_NAMES = ('actuator_1', 'actuator_2')
 JOINT_NAME = 'joint'
+_ACTUATOR_NAMES = list(ACTUATOR_NAMES)  # lists: msg.name is a list and compares with lists
+_JOINT_NAMES = [JOINT_NAME]
+_IN_ORDER = {1: [0], 2: [0, 1]}
+_NS = 1_000_000_000
 # header.frame_id of a watchdog's safe output (zero torque or zero force): stamped with the
 # moment it was issued, it answers no sample, and consumers can tell it from a real command.
 SAFE_OUTPUT = 'safe_output'
@@ -19,6 +27,8 @@ SAFE_OUTPUT = 'safe_output'
 def _order(msg, names):
     """Return the index in msg.name of each expected name (any order, no extras missing)."""
     present = list(msg.name)
+    if present == names:
+        return _IN_ORDER[len(names)]
     try:
         order = [present.index(name) for name in names]
     except ValueError:
@@ -50,10 +60,19 @@ def _finite(values, what):
     return out
 
 
-def _joint_state(stamp_ns, names, position=(), velocity=(), effort=(), safe=False):
-    return JointState(
-        header=Header(stamp=stamp_from_ns(stamp_ns), frame_id=SAFE_OUTPUT if safe else ''),
-        name=list(names), position=position, velocity=velocity, effort=effort)
+def _joint_state(msg, stamp_ns, names, position=(), velocity=(), effort=(), safe=False):
+    """Fill msg (or a new JointState) with a stamp, the names and the arrays."""
+    if msg is None:
+        msg = JointState(name=list(names))
+    elif msg.name != names:
+        msg.name = list(names)
+    stamp = msg.header.stamp
+    stamp.sec, stamp.nanosec = divmod(stamp_ns, _NS)
+    msg.header.frame_id = SAFE_OUTPUT if safe else ''
+    msg.position = position
+    msg.velocity = velocity
+    msg.effort = effort
+    return msg
 
 
 def is_safe_output(msg):
@@ -68,14 +87,14 @@ def actuator_reading_from_msg(msg):
     A non-finite length is passed on, not refused: it is a sensor dropout, which the fusion's
     fault detection handles by using the other sensor.  Rates and forces must be finite.
     """
-    order = _order(msg, ACTUATOR_NAMES)
+    order = _order(msg, _ACTUATOR_NAMES)
     rho = _field(msg, 'position', order, finite=False)
     rho_dot = _field(msg, 'velocity', order)
     force = _field(msg, 'effort', order)
     return ActuatorReading(rho[0], rho[1], rho_dot[0], rho_dot[1], force[0], force[1])
 
 
-def actuator_reading_to_msg(reading, stamp_ns, dropout=False):
+def actuator_reading_to_msg(reading, stamp_ns, dropout=False, msg=None):
     """
     Build actuators/state from an ActuatorReading.
 
@@ -86,43 +105,44 @@ def actuator_reading_to_msg(reading, stamp_ns, dropout=False):
         (reading.rho_1, reading.rho_2), ('rho_1', 'rho_2'))
     rho_dot = _finite((reading.rho_1_dot, reading.rho_2_dot), ('rho_1_dot', 'rho_2_dot'))
     force = _finite((reading.force_1, reading.force_2), ('force_1', 'force_2'))
-    return _joint_state(stamp_ns, ACTUATOR_NAMES, rho, rho_dot, force)
+    return _joint_state(msg, stamp_ns, _ACTUATOR_NAMES, rho, rho_dot, force)
 
 
 def joint_reading_from_msg(msg):
     """Read joint/state (or joint/true_state): gamma (rad), velocity (rad/s), torque (N m)."""
-    order = _order(msg, (JOINT_NAME,))
+    order = _order(msg, _JOINT_NAMES)
     gamma, = _field(msg, 'position', order)
     gamma_dot, = _field(msg, 'velocity', order)
     torque, = _field(msg, 'effort', order) if len(msg.effort) else (0.0,)
     return JointReading(gamma, gamma_dot, torque)
 
 
-def joint_reading_to_msg(reading, stamp_ns):
+def joint_reading_to_msg(reading, stamp_ns, msg=None):
     """Build joint/state from a JointReading."""
     gamma, gamma_dot, torque = _finite(
         (reading.gamma, reading.gamma_dot, reading.torque), ('gamma', 'gamma_dot', 'torque'))
-    return _joint_state(stamp_ns, (JOINT_NAME,), [gamma], [gamma_dot], [torque])
+    return _joint_state(msg, stamp_ns, _JOINT_NAMES, [gamma], [gamma_dot], [torque])
 
 
 def effort_from_msg(msg):
     """Read joint/effort_command: the joint torque tau (N m)."""
-    tau, = _field(msg, 'effort', _order(msg, (JOINT_NAME,)))
+    tau, = _field(msg, 'effort', _order(msg, _JOINT_NAMES))
     return tau
 
 
-def effort_to_msg(tau, stamp_ns, safe=False):
+def effort_to_msg(tau, stamp_ns, safe=False, msg=None):
     """Build joint/effort_command for torque tau (N m); safe marks a watchdog output."""
-    return _joint_state(stamp_ns, (JOINT_NAME,), effort=_finite((tau,), ('tau',)), safe=safe)
+    return _joint_state(msg, stamp_ns, _JOINT_NAMES, effort=_finite((tau,), ('tau',)),
+                        safe=safe)
 
 
 def force_command_from_msg(msg):
     """Read actuators/force_command: f_1, f_2 (N)."""
-    force = _field(msg, 'effort', _order(msg, ACTUATOR_NAMES))
+    force = _field(msg, 'effort', _order(msg, _ACTUATOR_NAMES))
     return ForceCommand(force[0], force[1])
 
 
-def force_command_to_msg(command, stamp_ns, safe=False):
+def force_command_to_msg(command, stamp_ns, safe=False, msg=None):
     """Build actuators/force_command from a ForceCommand; safe marks a watchdog output."""
     force = _finite((command.force_1, command.force_2), ('force_1', 'force_2'))
-    return _joint_state(stamp_ns, ACTUATOR_NAMES, effort=force, safe=safe)
+    return _joint_state(msg, stamp_ns, _ACTUATOR_NAMES, effort=force, safe=safe)

@@ -55,8 +55,8 @@ def reference_from_msg(msg):
     return ReferencePreview(start, tuple(offsets), tuple(points))
 
 
-def reference_to_msg(preview):
-    """Build joint/reference from a ReferencePreview."""
+def reference_to_msg(preview, msg=None):
+    """Build joint/reference from a ReferencePreview (filling msg if one is given)."""
     points = []
     for offset, point in zip(preview.offsets_ns, preview.points):
         values = (float(point.position), float(point.velocity), float(point.acceleration))
@@ -65,5 +65,8 @@ def reference_to_msg(preview):
         points.append(JointTrajectoryPoint(
             positions=values[:1], velocities=values[1:2], accelerations=values[2:],
             time_from_start=Duration(sec=offset // _NS, nanosec=offset % _NS)))
-    return JointTrajectory(header=Header(stamp=stamp_from_ns(preview.start_ns)),
-                           joint_names=[JOINT_NAME], points=points)
+    if msg is None:
+        msg = JointTrajectory(header=Header(), joint_names=[JOINT_NAME])
+    msg.header.stamp = stamp_from_ns(preview.start_ns)
+    msg.points = points
+    return msg

@@ -10,6 +10,7 @@ ParameterError if they refuse), ``apply_parameters`` (take a validated change li
 import math
 import signal
 import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
@@ -91,6 +92,8 @@ class DualJointNode(Node):
     def __init__(self, node_name=None, **kwargs):
         """Declare and validate every parameter, then start diagnostics."""
         super().__init__(node_name or self.NODE_NAME, **kwargs)
+        self.sim_time = self.get_parameter('use_sim_time').value
+        self._messages = {}
         self._specs = {param.name: param for param in self.PARAMS}
         for param in self.PARAMS:
             self.declare_parameter(param.name, param.default, _descriptor(param))
@@ -128,8 +131,15 @@ class DualJointNode(Node):
 
     # -- helpers ----------------------------------------------------------------------------
     def now_ns(self):
-        """Return the node clock's time in ns (sim time under use_sim_time)."""
-        return self.get_clock().now().nanoseconds
+        """
+        Return the node clock's time in ns (sim time under use_sim_time).
+
+        Without simulated time the ROS clock is the system clock: time.time_ns() reads it at a
+        twentieth of the cost of building an rclpy Time, and this runs several times a sample.
+        """
+        if self.sim_time:
+            return self.get_clock().now().nanoseconds
+        return time.time_ns()
 
     def make_watchdog(self):
         """Return an InputWatchdog using the input_timeout parameter."""
@@ -152,12 +162,18 @@ class DualJointNode(Node):
             f'dropped message on {topic}: {error}', throttle_duration_sec=LOG_THROTTLE)
 
     def publish(self, publisher, build, *args):
-        """Publish build(*args); a refused (non-finite) message is counted, never sent."""
+        """
+        Publish build(*args); a refused (non-finite) message is counted, never sent.
+
+        Each publisher's message is built once and refilled afterwards (``msg=`` of the
+        msg_adapters builders).
+        """
         try:
-            msg = build(*args)
+            msg = build(*args, msg=self._messages.get(publisher))
         except MessageError as error:
             self.drop(publisher.topic_name, error)
             return False
+        self._messages[publisher] = msg
         publisher.publish(msg)
         return True
 
@@ -179,6 +195,8 @@ class DualJointNode(Node):
     def _post_set_parameters(self, parameters):
         changed = set()
         for parameter in parameters:
+            if parameter.name == 'use_sim_time':
+                self.sim_time = parameter.value
             spec = self._specs.get(parameter.name)
             if spec is not None:
                 self.params[parameter.name] = check_value(spec, parameter.value)

@@ -175,7 +175,7 @@ class HydraulicPlantNode(DualJointNode):
         self.subscribe(JointState, 'actuators/force_command', self.on_force_command)
         self.lockstep = self.params['lockstep']
         if self.lockstep:
-            if self.get_parameter('use_sim_time').value:
+            if self.sim_time:
                 raise ParameterError('lockstep: the plant publishes /clock itself; start it '
                                      'without use_sim_time (only the other nodes use it)')
             self.clock_publisher = self.create_publisher(Clock, '/clock', CLOCK_QOS)

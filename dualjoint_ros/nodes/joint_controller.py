@@ -76,7 +76,6 @@ class JointControllerNode(DualJointNode):
         self.state_input = self.make_watchdog()
         self.reference_input = self.make_watchdog()
         self.reference = None
-        self.sim_time = self.get_parameter('use_sim_time').value
         self.waiting = None  # lockstep: (stamp, reading) of a sample awaiting its reference
         self.last_stamp_ns = None
         self.safe = True

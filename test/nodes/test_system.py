@@ -221,10 +221,11 @@ def test_second_namespaced_instance_runs_without_crosstalk(processes, domain_id)
         results = probe.set_parameters('/joint2/reference_generator',
                                        {'profile': 'step', 'amplitude': 0.2})
         assert all(result.successful for result in results), results
-        time.sleep(4.0)
-        gamma_1 = joint_reading_from_msg(first[-1]).gamma
-        gamma_2 = joint_reading_from_msg(second[-1]).gamma
-        assert abs(gamma_1 - 0.785) < 2e-3 and abs(gamma_2 - 0.985) < 5e-3, (gamma_1, gamma_2)
+        moved = wait_until(
+            lambda: abs(joint_reading_from_msg(second[-1]).gamma - 0.985) < 5e-3, 20)
+        assert moved, joint_reading_from_msg(second[-1]).gamma
+        still = [abs(joint_reading_from_msg(msg).gamma - 0.785) for msg in first[-2000:]]
+        assert max(still) < 2e-3, f'first joint moved by {1e3 * max(still):.2f} mrad'
         assert probe.get_parameters('/reference_generator', ['profile']) == {'profile': 'hold'}
     finally:
         probe.close()
