@@ -15,6 +15,9 @@ EXECUTABLES = {
     'system': 'dualjoint_ros.nodes.system:main',
     'design_report': 'dualjoint_ros.tools.design_report:main',
     'monitor': 'dualjoint_ros.tools.monitor:main',
+    'recorder': 'dualjoint_ros.tools.recorder:main',
+    'loop_benchmark': 'dualjoint_ros.tools.loop_benchmark:main',
+    'relay_ring': 'dualjoint_ros.tools.relay_ring:main',
 }
 
 setup(

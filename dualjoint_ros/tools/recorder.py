@@ -1,0 +1,630 @@
+"""
+recorder: record the loop's topics to a rosbag2 bag (MCAP storage) that survives kill -9.
+
+Messages are taken as serialized CDR (``raw=True`` subscriptions) and written unchanged, each
+stamped with its receive time on the node clock (sim time under ``use_sim_time``; kept
+non-decreasing, as readers of an unindexed MCAP file need), through the ``rosbags`` writer:
+rosbag2 metadata version 8 and MCAP storage as Jazzy's ``ros2 bag`` writes them, with the Jazzy
+message definitions and type hashes, for ``ros2 bag info``/``play`` and Foxglove.  The types
+come from the fixed table TOPICS (no graph introspection).  Topic names are relative to the
+node namespace: ``--ros-args -r __ns:=/joint2`` records the second joint.  The subscriptions
+keep the publishers' reliability with a queue of RECORD_DEPTH samples, so a pause of the
+recorder drops nothing; the bag's offered QoS is the publishers' (LOOP_QOS, depth 1).
+
+Crash safety.  Every ``--flush-period`` s (and whenever a 1 MiB chunk fills) the recorder
+closes the current MCAP chunk and writes it to the file, followed by an MCAP end (Data End
+record, a Footer without summary, the closing magic), in one ``pwrite`` at the offset where
+the previous end began; then it replaces ``metadata.yaml`` atomically with the counts so far.
+Between two flushes the file on disk is therefore always a complete MCAP file without summary,
+which the mcap readers (linear scan) and rosbags (``meta_scan``) read in full.  A kill loses
+at most the messages received since the last flush.  Only a kill that lands inside the flush's
+own ``pwrite`` (about a millisecond per flush at most) can leave a torn end; ``recorder
+--repair BAG`` then cuts the file back to its last complete record, ends it and recounts
+``metadata.yaml``.  The bag is readable from the line 'recording ...' on.
+A clean stop (SIGINT, SIGTERM, ``--duration``) writes the full MCAP summary and index.  Data
+reach the kernel at each flush, not the disk: a power cut can lose more (no fsync).
+"""
+
+import argparse
+from datetime import datetime
+from io import BytesIO
+import os
+from pathlib import Path
+import signal
+import sys
+import time
+from typing import NamedTuple
+
+from diagnostic_msgs.msg import DiagnosticArray
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer
+from rosbags.rosbag2.metadata import dump_qos_v8
+from rosbags.rosbag2.storage_mcap import McapReader, McapWriter
+from rosbags.typesys import get_typestore, Stores
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+import yaml
+
+from dualjoint_ros.nodes.base import DIAGNOSTICS_QOS, LOOP_QOS
+
+BAG_VERSION = 8  # rosbag2 metadata version of Jazzy's ros2 bag
+ROS_DISTRO = 'jazzy'
+FLUSH_PERIOD = 0.5  # s, default time between two flushes to the file
+PROGRESS_PERIOD = 1.0  # s
+DRAIN_TIME = 0.2  # s, longest time spent taking already received messages after a signal
+DRAIN_QUIET = 0.05  # s without a message that ends the drain
+RECORD_DEPTH = 1000  # samples queued per subscription (2 s of a 500 Hz topic)
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+# Data End (crc 0), Footer without summary (summary_start 0, offset 0, crc 0), magic.
+MCAP_END = (b'\x0f' + (4).to_bytes(8, 'little') + bytes(4)
+            + b'\x02' + (20).to_bytes(8, 'little') + bytes(20) + MCAP_MAGIC)
+_FOOTER_AND_MAGIC = 37
+_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+_DATA_END_OR_FOOTER = (0x0F, 0x02)
+
+
+class TopicSpec(NamedTuple):
+    """What the recorder knows of a topic: its message type and the QoS of its publishers."""
+
+    type_name: str
+    msg_class: type
+    qos: QoSProfile
+
+    def subscription_qos(self):
+        """
+        Return the recorder's QoS: the publishers' reliability and durability, a deep queue.
+
+        The loop's own subscribers keep depth 1 (a late sample is replaced); the recorder
+        queues up to RECORD_DEPTH samples, so that a flush or a pause of its process loses
+        none.  The depth does not take part in QoS matching.
+        """
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                          depth=max(self.qos.depth, RECORD_DEPTH),
+                          reliability=self.qos.reliability, durability=self.qos.durability)
+
+
+_DIAGNOSTICS = QoSProfile(depth=DIAGNOSTICS_QOS)
+# /clock: best effort matches any publisher (rclcpp's ClockQoS is best effort, depth 1).
+_CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                    reliability=ReliabilityPolicy.BEST_EFFORT,
+                    durability=DurabilityPolicy.VOLATILE)
+# The project's topics (names relative to the node namespace unless absolute).
+TOPICS = {
+    'actuators/state': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
+    'joint/state': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
+    'joint/effort_command': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
+    'actuators/force_command': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
+    'joint/true_state': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
+    'joint/reference': TopicSpec('trajectory_msgs/msg/JointTrajectory', JointTrajectory,
+                                 LOOP_QOS),
+    '/diagnostics': TopicSpec('diagnostic_msgs/msg/DiagnosticArray', DiagnosticArray,
+                              _DIAGNOSTICS),
+    '/clock': TopicSpec('rosgraph_msgs/msg/Clock', Clock, _CLOCK),
+}
+DEFAULT_TOPICS = tuple(name for name in TOPICS if name != '/clock')
+
+
+class RecorderError(ValueError):
+    """A recording or repair request that cannot be carried out (names what is wrong)."""
+
+
+def bag_qos(profile):
+    """Return the rosbags Qos that describes an rclpy QoSProfile in the bag's metadata."""
+    def duration(value):
+        sec, nsec = divmod(value.nanoseconds, 10**9)
+        return QosTime(sec, nsec)
+
+    return Qos(QosHistory(profile.history.value), profile.depth,
+               QosReliability(profile.reliability.value),
+               QosDurability(profile.durability.value), duration(profile.deadline),
+               duration(profile.lifespan), QosLiveliness(profile.liveliness.value),
+               duration(profile.liveliness_lease_duration),
+               profile.avoid_ros_namespace_conventions)
+
+
+def check_topics(topics):
+    """Return the topic names as a tuple, RecorderError if one is unknown or repeated."""
+    topics = tuple(topics)
+    if not topics:
+        raise RecorderError('topics: at least one topic is needed')
+    for name in topics:
+        if name not in TOPICS:
+            raise RecorderError(
+                f'topics: unknown topic {name!r}; known topics: {", ".join(TOPICS)}')
+    repeated = sorted({name for name in topics if topics.count(name) > 1})
+    if repeated:
+        raise RecorderError(f'topics: {", ".join(repeated)} given more than once')
+    return topics
+
+
+# -- storage ------------------------------------------------------------------------------------
+class _StagedFile:
+    """
+    The MCAP file as rosbags' writer sees it: writes are staged in memory until commit.
+
+    ``tell()`` is the logical file position (what is committed plus what is staged), so the
+    offsets that rosbags puts in its indexes stay true.  ``commit(end)`` writes the staged
+    bytes and ``end`` in one ``pwrite`` where the previous end began.
+    """
+
+    def __init__(self, raw):
+        raw.flush()
+        self._raw = raw
+        self._fd = raw.fileno()
+        self._committed = raw.tell()
+        self._staged = BytesIO()
+        self.commits = 0
+        self.longest_commit = 0.0
+
+    @property
+    def staged(self):
+        """Return the number of bytes written but not yet committed."""
+        return self._staged.tell()
+
+    def write(self, data):
+        return self._staged.write(data)
+
+    def tell(self):
+        return self._committed + self._staged.tell()
+
+    def commit(self, end=b''):
+        """Write the staged bytes followed by end to the file in one call."""
+        started = time.perf_counter()
+        data = memoryview(self._staged.getvalue() + end)
+        offset = self._committed
+        while data:
+            written = os.pwrite(self._fd, data, offset)
+            data, offset = data[written:], offset + written
+        self._committed += self._staged.tell()
+        self._staged = BytesIO()
+        self.commits += 1
+        self.longest_commit = max(self.longest_commit, time.perf_counter() - started)
+
+    def close(self):
+        """Commit the staged bytes, cut what an earlier end left beyond them, close."""
+        self.commit()
+        os.ftruncate(self._fd, self._committed)
+        self._raw.close()
+
+
+class _FlushingMcapStorage(McapWriter):
+    """rosbags' MCAP storage whose file on disk is a complete MCAP file after every flush."""
+
+    def __init__(self, path, compression):
+        super().__init__(path, compression)
+        self.bio = _StagedFile(self.bio)
+        self._closing = False
+
+    def close_chunk(self):
+        """Close the pending chunk; unless closing the bag, write it out with an MCAP end."""
+        super().close_chunk()
+        if not self._closing:
+            self.bio.commit(MCAP_END)
+
+    def flush(self):
+        """Write every message so far to the file, which then ends as a complete MCAP."""
+        if self.chunk.msgs:
+            self.close_chunk()
+            return
+        if self.chunk.bio.tell():
+            # Only schema and channel records: they go to the data section, not into a chunk.
+            self.bio.write(self.chunk.bio.getbuffer())
+            self.chunk.bio = BytesIO()
+        if self.bio.staged or not self.bio.commits:
+            self.bio.commit(MCAP_END)
+
+    def close(self, version, metadata):
+        """Close with the full summary and index, replacing the provisional MCAP end."""
+        self._closing = True
+        super().close(version, metadata)
+
+
+def _yaml_text(document):
+    # libyaml through PyYAML (an rclpy dependency): ~1 ms, where ruamel takes ~20 ms.
+    return yaml.dump(document, Dumper=_DUMPER, default_flow_style=False)
+
+
+def _write_atomically(path, text):
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(text, 'utf8')
+    os.replace(tmp, path)
+
+
+def metadata_document(file_name, topics, start, end, custom_data):
+    """
+    Return the rosbag2 (version 8) metadata.yaml document of a one-file MCAP bag.
+
+    ``topics`` holds one dict per topic with name, type, offered_qos_profiles (the v8 YAML
+    string), type_description_hash and message_count; start and end are the first and last
+    receive stamps in ns (start > end for an empty bag).
+    """
+    count = sum(topic['message_count'] for topic in topics)
+    start, duration = (start, end - start) if count else (0, 0)
+    return {'rosbag2_bagfile_information': {
+        'version': BAG_VERSION,
+        'storage_identifier': 'mcap',
+        'relative_file_paths': [file_name],
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': count,
+        'topics_with_message_count': [
+            {'topic_metadata': {key: topic[key] for key in (
+                'name', 'type', 'serialization_format', 'offered_qos_profiles',
+                'type_description_hash')},
+             'message_count': topic['message_count']}
+            for topic in topics],
+        'compression_format': '',
+        'compression_mode': '',
+        'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start},
+                   'duration': {'nanoseconds': duration}, 'message_count': count}],
+        'custom_data': dict(custom_data),
+        'ros_distro': ROS_DISTRO,
+    }}
+
+
+class BagWriter(Writer):
+    """
+    A rosbags rosbag2 writer (version 8, MCAP) that can flush: ``checkpoint()``.
+
+    After ``open()`` and ``add_connection()`` for every topic, call ``checkpoint()``: from then
+    on the bag directory always holds a readable bag (MCAP file and metadata.yaml) with every
+    message written before the last checkpoint.
+    """
+
+    STORAGE_PLUGINS = {StoragePlugin.MCAP: _FlushingMcapStorage}
+
+    def __init__(self, path):
+        """Prepare a new bag directory at path (which must not exist)."""
+        super().__init__(path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+        self.mcap_path = None
+        self.file = None
+        self._topic_metadata = []
+
+    def open(self):
+        """Create the bag directory and its MCAP file."""
+        super().open()
+        self.mcap_path, self.file = self.storage.path, self.storage.bio
+
+    def _topics(self):
+        for c in self.connections[len(self._topic_metadata):]:
+            self._topic_metadata.append({
+                'name': c.topic, 'type': c.msgtype,
+                'serialization_format': c.ext.serialization_format,
+                'offered_qos_profiles': dump_qos_v8(c.ext.offered_qos_profiles),
+                'type_description_hash': c.digest})
+        return [{**topic, 'message_count': self.counts[c.id]}
+                for topic, c in zip(self._topic_metadata, self.connections, strict=True)]
+
+    def _write_metadata(self):
+        document = metadata_document(self.mcap_path.name, self._topics(), self.min_timestamp,
+                                     self.max_timestamp, self.custom_data)
+        _write_atomically(self.metapath, _yaml_text(document))
+
+    def checkpoint(self):
+        """Write every message so far to the MCAP file, then replace metadata.yaml."""
+        self.storage.flush()
+        self._write_metadata()
+
+    def close(self):
+        """Close with the MCAP summary and index and write the final metadata.yaml."""
+        super().close()
+        self._write_metadata()
+
+
+# -- repair -------------------------------------------------------------------------------------
+def _read_at(stream, offset, size):
+    stream.seek(offset)
+    return stream.read(size)
+
+
+def _ends_complete(stream, size, data_end):
+    """Return True if a Data End record is at data_end and the file ends with a Footer."""
+    if size < data_end + len(MCAP_END):
+        return False
+    tail = _read_at(stream, size - _FOOTER_AND_MAGIC, _FOOTER_AND_MAGIC)
+    return (_read_at(stream, data_end, 9) == MCAP_END[:9] and tail[-8:] == MCAP_MAGIC
+            and tail[:9] == MCAP_END[13:22])
+
+
+def _chunk_is_whole(stream, offset, length):
+    """Return True if a Chunk record's own sizes agree with its record length."""
+    head = _read_at(stream, offset + 9, 32)
+    if len(head) < 32:
+        return False
+    name_length = int.from_bytes(head[28:32], 'little')
+    compressed = _read_at(stream, offset + 9 + 32 + name_length, 8)
+    return len(compressed) == 8 and 40 + name_length + int.from_bytes(
+        compressed, 'little') == length
+
+
+def complete_records_end(stream, size):
+    """
+    Return the offset after the last whole record of an MCAP data section.
+
+    Scans from the header record to the first record that is an MCAP end (Data End, Footer),
+    runs past the end of the file or is an inconsistent chunk.
+    """
+    if _read_at(stream, 0, 8) != MCAP_MAGIC:
+        raise RecorderError('mcap: the file does not start with the MCAP magic')
+    offset = 8
+    while offset + 9 <= size:
+        head = _read_at(stream, offset, 9)
+        opcode, length = head[0], int.from_bytes(head[1:], 'little')
+        if opcode in _DATA_END_OR_FOOTER or offset + 9 + length > size:
+            break
+        if opcode == 0x06 and not _chunk_is_whole(stream, offset, length):
+            break
+        offset += 9 + length
+    if offset == 8:
+        raise RecorderError('mcap: not even the header record is complete')
+    return offset
+
+
+def repair(bag):
+    """
+    Make a bag whose recorder died readable: end a torn MCAP file, recount metadata.yaml.
+
+    Returns (bytes cut from the MCAP file, messages readable).  A file whose data section
+    ends with a Data End record and which ends with a Footer is left as it is; metadata.yaml
+    is recounted in either case.
+    """
+    bag = Path(bag)
+    metapath = bag / 'metadata.yaml'
+    if not metapath.is_file():
+        raise RecorderError(f'repair: {metapath} does not exist (not a recorder bag)')
+    try:
+        info = yaml.load(metapath.read_text(), Loader=_LOADER)['rosbag2_bagfile_information']
+        single_mcap = (info['storage_identifier'] == 'mcap'
+                       and len(info['relative_file_paths']) == 1)
+    except (yaml.YAMLError, KeyError, TypeError) as error:
+        raise RecorderError(f'repair: {metapath} is not rosbag2 metadata ({error})') from None
+    if not single_mcap:
+        raise RecorderError('repair: only single-file MCAP bags can be repaired')
+    mcap_path = bag / info['relative_file_paths'][0]
+    with open(mcap_path, 'r+b') as stream:
+        size = stream.seek(0, os.SEEK_END)
+        end = complete_records_end(stream, size)
+        cut = 0
+        if not _ends_complete(stream, size, end):
+            stream.truncate(end)
+            stream.seek(end)
+            stream.write(MCAP_END)
+            cut = size - end
+    storage = McapReader(mcap_path)
+    storage.open()
+    try:
+        counts = {c.topic: c.msgcount for c in storage.connections}
+        start, end = storage.metadata.start_time, storage.metadata.end_time - 1
+    finally:
+        storage.close()
+    topics = [{**entry['topic_metadata'],
+               'message_count': counts.get(entry['topic_metadata']['name'], 0)}
+              for entry in info['topics_with_message_count']]
+    repaired = metadata_document(mcap_path.name, topics, start, end,
+                                 info.get('custom_data') or {})
+    _write_atomically(metapath, _yaml_text(repaired))
+    return cut, sum(counts.values())
+
+
+# -- node ---------------------------------------------------------------------------------------
+class Recorder(Node):
+    """Subscribe (raw CDR) to the chosen topics and write every message to a BagWriter."""
+
+    def __init__(self, bag, topics, **kwargs):
+        """Subscribe to topics and add one bag connection per topic (resolved name)."""
+        super().__init__('recorder', **kwargs)
+        self.bag = bag
+        self.last_stamp = 0
+        self.connections = {}
+        self.subscriptions_by_name = {}
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        clock = self.get_clock()
+        for name in topics:
+            spec = TOPICS[name]
+            resolved = self.resolve_topic_name(name)
+            connection = bag.add_connection(resolved, spec.type_name, typestore=typestore,
+                                            offered_qos_profiles=[bag_qos(spec.qos)])
+            self.connections[name] = connection
+            self.subscriptions_by_name[name] = self.create_subscription(
+                spec.msg_class, name, self._writer(connection, clock), spec.subscription_qos(),
+                raw=True)
+
+    def _writer(self, connection, clock):
+        write = self.bag.write
+
+        def on_message(data):
+            # Receive time on the node clock, kept non-decreasing for unindexed readers.
+            stamp = max(clock.now().nanoseconds, self.last_stamp)
+            self.last_stamp = stamp
+            write(connection, stamp, data)
+        return on_message
+
+    def counts(self):
+        """Return {topic as given: messages written}."""
+        return {name: self.bag.counts[c.id] for name, c in self.connections.items()}
+
+
+# -- command line -------------------------------------------------------------------------------
+class _StopRequest:
+    """Set by SIGINT or SIGTERM; the loop stops between callbacks and closes the bag."""
+
+    def __init__(self):
+        self.requested = False
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self._request)
+
+    def _request(self, signum, frame):
+        self.requested = True
+
+
+def _positive(text):
+    try:
+        value = float(text)
+    except ValueError:
+        value = float('nan')
+    if not 0.0 < value < float('inf'):
+        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text!r}')
+    return value
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog='recorder', description=__doc__.split('\n\n')[0].strip(),
+        epilog='Known topics: ' + ', '.join(TOPICS) + '.  ROS arguments follow --ros-args.')
+    parser.add_argument('--topics', nargs='+', default=list(DEFAULT_TOPICS), metavar='TOPIC',
+                        help='topics to record, relative to the node namespace '
+                        '(default: every loop topic and /diagnostics)')
+    parser.add_argument('-o', '--output', type=Path, default=None,
+                        help='bag directory to create (default: rosbag2_<date>-<time>)')
+    parser.add_argument('--duration', type=_positive, default=None,
+                        help='stop after this many seconds (wall clock; default: until '
+                        'SIGINT/SIGTERM)')
+    parser.add_argument('--flush-period', type=_positive, default=FLUSH_PERIOD,
+                        help='seconds between flushes to the file; bounds what kill -9 can '
+                        'lose (default: %(default)s)')
+    parser.add_argument('--repair', type=Path, metavar='BAG', default=None,
+                        help='make the bag of a recorder that died readable, then exit')
+    return parser
+
+
+def _check_arguments(parser, args):
+    try:
+        args.topics = check_topics(args.topics)
+    except RecorderError as error:
+        parser.error(str(error))
+    if args.output is None:
+        args.output = Path(datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S'))
+    if args.output.exists():
+        parser.error(f'output: {args.output} exists already, not overwriting')
+    if not args.output.parent.is_dir():
+        parser.error(f'output: parent directory {args.output.parent} does not exist')
+
+
+def _progress_line(elapsed, counts):
+    total = sum(counts.values())
+    per_topic = '  '.join(f'{name}={count}' for name, count in counts.items())
+    return f'[recorder] {elapsed:6.1f} s  {total} messages  {per_topic}'
+
+
+def summary_lines(bag, recorder, elapsed):
+    """Return the end-of-recording summary: messages and rate per topic, flushes."""
+    counts = recorder.counts()
+    lines = [f'[recorder] recorded {sum(counts.values())} messages in {elapsed:.1f} s to '
+             f'{bag.path}', '| topic | type | messages | rate (Hz) |', '|---|---|---|---|']
+    for name, connection in recorder.connections.items():
+        rate = counts[name] / elapsed if elapsed > 0 else 0.0
+        lines.append(f'| {connection.topic} | {connection.msgtype} | {counts[name]} | '
+                     f'{rate:.1f} |')
+    size = bag.mcap_path.stat().st_size
+    lines.append(f'{bag.file.commits} writes to {bag.mcap_path.name} '
+                 f'({size / 2**20:.2f} MiB), longest {1e3 * bag.file.longest_commit:.2f} ms')
+    return lines
+
+
+def _drain(executor, recorder):
+    """Take the messages already received: spin until none came for QUIET s (at most DRAIN)."""
+    now = time.monotonic()
+    end, quiet_since = now + DRAIN_TIME, now
+    last = sum(recorder.counts().values())
+    while now < end and now - quiet_since < DRAIN_QUIET:
+        executor.spin_once(timeout_sec=0.01)
+        total, now = sum(recorder.counts().values()), time.monotonic()
+        if total != last:
+            last, quiet_since = total, now
+
+
+def _spin(executor, recorder, bag, args, stop):
+    """Spin until stopped or the duration ends, flushing and reporting progress on time."""
+    started = time.monotonic()
+    deadline = started + args.duration if args.duration else float('inf')
+    next_flush = started + args.flush_period
+    next_report = started + PROGRESS_PERIOD
+    while not stop.requested and rclpy.ok():
+        now = time.monotonic()
+        if now >= deadline:
+            break
+        wait = min(next_flush, next_report, deadline) - now
+        executor.spin_once(timeout_sec=min(max(wait, 0.0), 0.1))
+        now = time.monotonic()
+        if now >= next_flush:
+            bag.checkpoint()
+            next_flush = max(next_flush + args.flush_period, now)
+        if now >= next_report:
+            print(_progress_line(now - started, recorder.counts()), flush=True)
+            next_report += PROGRESS_PERIOD
+    if stop.requested:
+        _drain(executor, recorder)
+    return time.monotonic() - started
+
+
+def _record(args, ros_argv):
+    """Record until SIGINT/SIGTERM or the duration; always close the bag."""
+    rclpy.init(args=ros_argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = _StopRequest()
+    bag = BagWriter(args.output)
+    bag.set_custom_data('dualjoint_ros.recorder.topics', ','.join(args.topics))
+    recorder = None
+    try:
+        bag.open()
+        recorder = Recorder(bag, args.topics)
+        bag.checkpoint()
+        executor = EventsExecutor()
+        executor.add_node(recorder)
+        print(f'[recorder] recording {len(args.topics)} topics to {args.output} '
+              f'(flush every {args.flush_period} s)', flush=True)
+        elapsed = 0.0
+        try:
+            elapsed = _spin(executor, recorder, bag, args, stop)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            executor.remove_node(recorder)
+        bag.close()
+        print('\n'.join(summary_lines(bag, recorder, elapsed)), flush=True)
+    except BaseException:
+        if bag.storage is not None:
+            bag.checkpoint()  # keep what was received; the bag stays readable
+        raise
+    finally:
+        if recorder is not None:
+            recorder.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main(argv=None):
+    """Run the recorder (see the module docstring); returns a process exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = _parser()
+    args = parser.parse_args(remove_ros_args(['recorder', *argv])[1:])
+    if args.repair is not None:
+        try:
+            cut, count = repair(args.repair)
+        except (RecorderError, ReaderError, OSError) as error:
+            print(f'recorder: {error}', file=sys.stderr)
+            return 1
+        print(f'[recorder] {args.repair}: cut {cut} bytes of a torn end; {count} messages '
+              'readable', flush=True)
+        return 0
+    _check_arguments(parser, args)
+    return _record(args, ['recorder', *argv])
+
+
+if __name__ == '__main__':
+    sys.exit(main())
