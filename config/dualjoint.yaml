@@ -28,7 +28,7 @@ hydraulic_plant:
     link.drop_fraction: 0.0            # injected loss of force commands
     link.delay: 0.0                    # s, injected delay of force commands
     lockstep: false                    # true: simulated time (see config/lockstep.yaml)
-    lockstep_timeout: 1.0              # s (wall)
+    lockstep_timeout: 5.0              # s (wall)
     input_timeout: 0.05                # s
 
 sensor_fusion:

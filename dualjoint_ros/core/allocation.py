@@ -21,6 +21,7 @@ __all__ = [
     'MODES',
     'allocate',
     'allocate_single',
+    'allocate_with_failures',
     'min_inf_norm',
     'min_two_norm',
     'null_space_unit',
@@ -223,3 +224,22 @@ def allocate_single(j_healthy, tau, force_limit, min_moment_arm=1e-3):
     if saturated:
         force = math.copysign(force_limit, force)
     return force, j_healthy * force, saturated, True
+
+
+def allocate_with_failures(j_1, j_2, gamma, tau, failed_1, failed_2, mode='two_norm',
+                           force_limit=510.0, blend_weight=0.5, preload_force=0.0):
+    """
+    Return (Allocation, arm_ok): ``allocate`` with both actuators, else the healthy one alone.
+
+    One actuator failed: ``allocate_single`` on the other (arm_ok False near its dead centre);
+    both failed: zero forces (saturated if tau asks for torque).  This is the allocator node's
+    rule, shared with the closed-loop simulation.
+    """
+    if failed_1 and failed_2:
+        return Allocation(0.0, 0.0, 0.0, tau != 0.0), True
+    if failed_1 or failed_2:
+        force, torque, saturated, arm_ok = allocate_single(j_2 if failed_1 else j_1, tau,
+                                                           force_limit)
+        forces = (0.0, force) if failed_1 else (force, 0.0)
+        return Allocation(forces[0], forces[1], torque, saturated), arm_ok
+    return allocate(j_1, j_2, gamma, tau, mode, force_limit, blend_weight, preload_force), True

@@ -35,6 +35,8 @@ __all__ = [
     'VELOCITY_METHODS',
     'angle_from_one_sensor',
     'estimate_angle',
+    'fused_velocity',
+    'MIN_MOMENT_ARM',
     'velocity_from_length_rates',
 ]
 
@@ -528,3 +530,29 @@ class SensorFaultMonitor:
                 f'{self._recover_samples} samples')
         return FusionResult(None, disagreement, False, False, 'none', 'ERROR',
                             self._fault_reason)
+
+
+MIN_MOMENT_ARM = 1e-3
+"""m/rad: below it one actuator's rate says nothing about gamma_dot (fused_velocity)."""
+
+
+def fused_velocity(result, j_1, j_2, rho_1_dot, rho_2_dot, difference,
+                   method=DEFAULT_VELOCITY_METHOD):
+    """
+    Return the joint velocity (rad/s) the fusion publishes for one sample.
+
+    'length_rates' (default): the least-squares solution of eq. (5) from both measured rates
+    (m/s) when both length sensors are healthy; with one healthy sensor its rate alone,
+    rho_dot_i / j_i, unless |j_i| <= MIN_MOMENT_ARM; otherwise, and for the method
+    'filtered_difference', the filtered difference ``difference`` (rad/s).  result is the
+    sample's FusionResult (gamma not None), j_i in m/rad from eq. (7).
+    """
+    if method == 'filtered_difference':
+        return difference
+    if result.healthy_1 and result.healthy_2:
+        return velocity_from_length_rates(j_1, j_2, rho_1_dot, rho_2_dot)
+    if result.healthy_1 and abs(j_1) > MIN_MOMENT_ARM:
+        return rho_1_dot / j_1
+    if result.healthy_2 and abs(j_2) > MIN_MOMENT_ARM:
+        return rho_2_dot / j_2
+    return difference

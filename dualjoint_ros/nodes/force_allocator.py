@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from dualjoint_ros.core.actuator_health import ActuatorHealthMonitor, HealthError
-from dualjoint_ros.core.allocation import allocate, allocate_single, AllocationError, MODES
+from dualjoint_ros.core.allocation import allocate, allocate_with_failures, AllocationError, MODES
 from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.core.signals import ForceCommand
 from dualjoint_ros.nodes.base import (
@@ -187,23 +187,14 @@ class ForceAllocatorNode(DualJointNode):
     def _allocate(self, tau):
         params = self.params
         j_1, j_2 = self.geometry.jacobian(self.gamma)
-        failed_list = self.failed_actuators()
-        if len(failed_list) == 2:
-            return ForceCommand(0.0, 0.0)
-        failed = failed_list[0] if failed_list else 'none'
-        if failed == 'none':
-            allocation = allocate(
-                j_1, j_2, self.gamma, tau, params['mode'], params['force_limit'],
-                params['blend_weight'], params['preload_force'])
-            self.saturations += allocation.saturated
-            return ForceCommand(allocation.f_1, allocation.f_2)
-        healthy_j = j_2 if failed == 'actuator_1' else j_1
-        force, _, saturated, arm_ok = allocate_single(healthy_j, tau, params['force_limit'])
-        self.saturations += saturated
+        failed = self.failed_actuators()
+        allocation, arm_ok = allocate_with_failures(
+            j_1, j_2, self.gamma, tau, 'actuator_1' in failed, 'actuator_2' in failed,
+            params['mode'], params['force_limit'], params['blend_weight'],
+            params['preload_force'])
+        self.saturations += allocation.saturated
         self.weak_arm += not arm_ok
-        if failed == 'actuator_1':
-            return ForceCommand(0.0, force)
-        return ForceCommand(force, 0.0)
+        return ForceCommand(allocation.f_1, allocation.f_2)
 
     def on_watchdog(self):
         """Command zero forces while the effort command or joint/state is stale."""

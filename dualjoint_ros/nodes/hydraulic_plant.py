@@ -146,7 +146,7 @@ class HydraulicPlantNode(DualJointNode):
         Param('lockstep', False, 'Simulated time: publish /clock and advance one period only '
               'when the force command answering the latest sample has arrived (other nodes '
               'then need use_sim_time)', read_only=True),
-        Param('lockstep_timeout', 1.0, 'Lockstep: wall time to wait for a force command '
+        Param('lockstep_timeout', 5.0, 'Lockstep: wall time to wait for a force command '
               'before advancing without it (counted and reported)', 's', low=0.01, high=600.0),
         INPUT_TIMEOUT,
     ) + FAULT_PARAMS

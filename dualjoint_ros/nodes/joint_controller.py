@@ -151,9 +151,16 @@ class JointControllerNode(DualJointNode):
         self.publish(self.publisher, effort_to_msg, output.torque, stamp)
 
     def on_watchdog(self):
-        """Command zero torque while joint/state or joint/reference is stale."""
+        """
+        Command zero torque while joint/state or joint/reference is stale.
+
+        Under use_sim_time the reference's freshness is its coverage of the sample (a sample
+        beyond the preview waits for it), not its age in simulated time, which a slow
+        reference process would otherwise turn into a spurious reset of the controller.
+        """
         now = self.now_ns()
-        if self.state_input.check(now) or self.reference_input.check(now):
+        if self.state_input.check(now) or (
+                not self.sim_time and self.reference_input.check(now)):
             self._go_safe(now)
 
     def _go_safe(self, now_ns):

@@ -15,9 +15,9 @@ from dualjoint_ros.core.sensing import (
     DEFAULT_VELOCITY_CUTOFF_HZ,
     DEFAULT_VELOCITY_METHOD,
     FilteredDifference,
+    fused_velocity,
     SensingError,
     SensorFaultMonitor,
-    velocity_from_length_rates,
     VELOCITY_METHODS,
 )
 from dualjoint_ros.core.signals import JointReading
@@ -30,8 +30,6 @@ from dualjoint_ros.nodes.base import (
     run,
 )
 from msg_adapters import actuator_reading_from_msg, joint_reading_to_msg, stamp_to_ns
-
-MIN_MOMENT_ARM = 1e-3  # m/rad: below it one actuator's rate says nothing about gamma_dot
 
 
 def _monitor(params):
@@ -121,17 +119,9 @@ class SensorFusionNode(DualJointNode):
             return
         gamma = result.gamma
         j_1, j_2 = self.geometry.jacobian(gamma)
-        difference = self.difference.update(gamma, dt)
-        if self.params['velocity_method'] == 'filtered_difference':
-            gamma_dot = difference
-        elif result.healthy_1 and result.healthy_2:
-            gamma_dot = velocity_from_length_rates(j_1, j_2, reading.rho_1_dot, reading.rho_2_dot)
-        elif result.healthy_1 and abs(j_1) > MIN_MOMENT_ARM:
-            gamma_dot = reading.rho_1_dot / j_1
-        elif result.healthy_2 and abs(j_2) > MIN_MOMENT_ARM:
-            gamma_dot = reading.rho_2_dot / j_2
-        else:
-            gamma_dot = difference
+        gamma_dot = fused_velocity(result, j_1, j_2, reading.rho_1_dot, reading.rho_2_dot,
+                                   self.difference.update(gamma, dt),
+                                   self.params['velocity_method'])
         torque = j_1 * reading.force_1 + j_2 * reading.force_2
         self.cycles += 1
         self.last_output = JointReading(gamma, gamma_dot, torque)

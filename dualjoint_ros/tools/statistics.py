@@ -1,19 +1,10 @@
-"""Small statistics shared by the nodes' diagnostics and the tools (no numpy needed)."""
+"""
+Deprecated location of ``percentile`` and ``rms``: they live in ``dualjoint_ros.core.metrics``.
 
-import math
+Kept only as a re-export for the two modules that still import from here (tools/relay_ring.py
+and tools/loop_benchmark.py); delete this file once their import lines name core.metrics.
+"""
 
+from dualjoint_ros.core.metrics import percentile, rms
 
-def percentile(values, q):
-    """Return the q-th percentile (0-100) of values by linear interpolation (numpy's default)."""
-    ordered = sorted(values)
-    if not ordered:
-        raise ValueError('percentile of an empty sequence')
-    position = (len(ordered) - 1) * q / 100.0
-    low = math.floor(position)
-    high = min(low + 1, len(ordered) - 1)
-    return ordered[low] + (ordered[high] - ordered[low]) * (position - low)
-
-
-def rms(values):
-    """Return the root mean square of values (0 for none)."""
-    return math.sqrt(sum(v * v for v in values) / len(values)) if values else 0.0
+__all__ = ['percentile', 'rms']

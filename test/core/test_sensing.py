@@ -14,6 +14,9 @@ from dualjoint_ros.core.sensing import (
     angle_from_one_sensor,
     estimate_angle,
     FilteredDifference,
+    fused_velocity,
+    FusionResult,
+    MIN_MOMENT_ARM,
     SensingError,
     SensorFaultMonitor,
     SensorRangeError,
@@ -448,3 +451,19 @@ def test_update_never_raises_on_garbage():
 def test_monitor_validates_parameters(kwargs, pattern):
     with pytest.raises(SensingError, match=pattern):
         SensorFaultMonitor(**kwargs)
+
+
+def test_fused_velocity_follows_the_fusion_rules():
+    both = FusionResult(0.8, 0.0, True, True, 'rho_1', 'OK', '')
+    only_1 = FusionResult(0.8, math.inf, True, False, 'rho_1', 'WARN', '')
+    only_2 = FusionResult(0.8, math.inf, False, True, 'rho_2', 'WARN', '')
+    j_1, j_2 = 0.03, -0.02
+    gamma_dot = 0.7
+    rho_dot = (j_1 * gamma_dot + 1e-4, j_2 * gamma_dot - 2e-4)
+    # Least squares of eq. (5): (J^T J)^-1 J^T rho_dot.
+    expected = (j_1 * rho_dot[0] + j_2 * rho_dot[1]) / (j_1 ** 2 + j_2 ** 2)
+    assert fused_velocity(both, j_1, j_2, *rho_dot, 9.0) == pytest.approx(expected, rel=1e-15)
+    assert fused_velocity(only_1, j_1, j_2, *rho_dot, 9.0) == rho_dot[0] / j_1
+    assert fused_velocity(only_2, j_1, j_2, *rho_dot, 9.0) == rho_dot[1] / j_2
+    assert fused_velocity(only_1, 0.5 * MIN_MOMENT_ARM, j_2, *rho_dot, 9.0) == 9.0
+    assert fused_velocity(both, j_1, j_2, *rho_dot, 9.0, 'filtered_difference') == 9.0
