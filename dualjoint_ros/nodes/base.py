@@ -278,4 +278,6 @@ def run(node_classes, args=None):
             node.destroy_node()
         rclpy.try_shutdown()
         sys.exit(1)
+    for node in nodes:
+        node.get_logger().info(f'{node.get_fully_qualified_name()} running')
     spin(nodes, stop)

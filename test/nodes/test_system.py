@@ -194,7 +194,9 @@ def test_watchdog_goes_safe_and_recovers_by_itself(system):
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_every_executable_exits_cleanly_on_signal(processes, sig):
     started = [processes.start(name) for name in (*NODES, 'system')]
-    time.sleep(4.0)
+    assert wait_until(lambda: all(processes.log(process).count(' running') >= (
+        5 if process.label == 'system' else 1) for process in started), 60)
+    time.sleep(1.0)
     assert all(process.poll() is None for process in started)
     codes = {process.label: processes.stop(process, sig) for process in started}
     assert codes == {process.label: 0 for process in started}, {
