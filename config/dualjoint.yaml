@@ -67,6 +67,6 @@ reference_generator:
     amplitude: 0.3                     # rad
     frequency_hz: 0.5
     duration: 1.0                      # s
-    preview_horizon: 0.1               # s
+    preview_horizon: 0.0               # s (0: one point per message)
     preview_step: 0.002                # s (the plant period)
     rate_hz: 100.0

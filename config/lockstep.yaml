@@ -9,3 +9,9 @@ hydraulic_plant:
   ros__parameters:
     use_sim_time: false
     lockstep: true
+
+# One reference point per plant sample: the controller waits for the point of each sample's
+# stamp, so the run repeats sample for sample.
+reference_generator:
+  ros__parameters:
+    rate_hz: 500.0

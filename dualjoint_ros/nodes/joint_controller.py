@@ -116,8 +116,9 @@ class JointControllerNode(DualJointNode):
         """
         Compute and publish the torque answering one joint/state sample.
 
-        Under use_sim_time (lockstep) a sample beyond the latest reference preview waits for
-        the reference that covers it, so the answer never depends on which process ran first.
+        Under use_sim_time (lockstep) a sample later than the latest reference (its last
+        preview point) waits for the reference that reaches its stamp, so the answer never
+        depends on which process ran first.
         """
         stamp = stamp_to_ns(msg.header.stamp)
         reading = joint_reading_from_msg(msg)

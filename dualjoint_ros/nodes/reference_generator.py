@@ -2,10 +2,11 @@
 reference_generator node: the desired joint trajectory on joint/reference.
 
 Publishes at ``rate_hz`` a JointTrajectory whose first point (position, velocity, acceleration)
-is the reference now, followed by a preview of ``preview_horizon`` s on a grid of
-``preview_step`` s aligned to multiples of the step in absolute time (by default the plant's
-period, so every sample's stamp is a grid point and the controller evaluates the reference at
-exactly that stamp, however the messages interleave).  Profile time is measured from the node's
+is the reference now, optionally followed by a preview of ``preview_horizon`` s on a grid of
+``preview_step`` s aligned to multiples of the step in absolute time (off by default: rclpy
+takes about 50 us to deserialize each point).  The controller evaluates the reference at each
+sample's stamp (exactly at a point, extrapolated between points).  In lockstep the generator
+publishes at the plant's rate (config/lockstep.yaml), so every sample has its exact point.  Profile time is measured from the node's
 start (sim time under use_sim_time, so a lockstep run's reference is a function of sim time).
 A live change of any profile parameter restarts the profile at that moment, so
 ``ros2 param set /reference_generator profile demo`` starts the demonstration sequence.
@@ -51,8 +52,8 @@ class ReferenceGeneratorNode(DualJointNode):
               low=-3.2, high=3.2),
         Param('frequency_hz', 0.5, 'Sine frequency', 'Hz', low=0.001, high=50.0),
         Param('duration', 1.0, 'Duration of the smooth move', 's', low=0.01, high=1000.0),
-        Param('preview_horizon', 0.1, 'Length of the preview after the current point', 's',
-              low=0.0, high=5.0),
+        Param('preview_horizon', 0.0, 'Length of the preview after the current point (each '
+              'point costs a subscriber about 50 us to deserialize)', 's', low=0.0, high=5.0),
         Param('preview_step', 0.002, 'Spacing of the preview points, aligned to its multiples '
               'in absolute time (use the plant period)', 's', low=1e-4, high=1.0),
         Param('rate_hz', 100.0, 'Publication rate of joint/reference', 'Hz', low=1.0,
