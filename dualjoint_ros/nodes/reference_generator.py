@@ -6,8 +6,9 @@ is the reference now, optionally followed by a preview of ``preview_horizon`` s 
 ``preview_step`` s aligned to multiples of the step in absolute time (off by default: rclpy
 takes about 50 us to deserialize each point).  The controller evaluates the reference at each
 sample's stamp (exactly at a point, extrapolated between points).  In lockstep the generator
-publishes at the plant's rate (config/lockstep.yaml), so every sample has its exact point.  Profile time is measured from the node's
-start (sim time under use_sim_time, so a lockstep run's reference is a function of sim time).
+publishes at the plant's rate (config/lockstep.yaml), so every sample has its exact point.
+Profile time is measured from the node's start (sim time under use_sim_time, so a lockstep
+run's reference is a function of sim time).
 A live change of any profile parameter restarts the profile at that moment, so
 ``ros2 param set /reference_generator profile demo`` starts the demonstration sequence.
 """
