@@ -5,7 +5,10 @@ Each actuator's expected force is its command passed through a first-order lag a
 ``bandwidth_hz`` (the closed force loop, 50-100 Hz in the paper).  An actuator whose measured
 force misses the expected one by more than ``absolute_n + relative * |expected|`` for
 ``detect_samples`` consecutive samples is declared failed: stuck valve, force collapsing to zero
-or reaching only a fraction of its command all show this way.  A failed actuator stays failed
+or reaching only a fraction of its command all show this way.  Both missing on the same
+sample is taken for a common cause, not two failures (lost commands, the plant's watchdog
+centring the valves, a plant restart): the misses are forgotten and nothing is declared, so
+redundancy is trusted for one fault at a time.  A failed actuator stays failed
 (latched) until ``clear()``: once the allocator stops using it, its command is zero and a
 collapsed actuator would look healthy again, so recovery is an operator's decision.
 """
@@ -60,17 +63,19 @@ class ActuatorHealthMonitor:
                 math.isfinite(v) for v in (*commands, *measured)):
             return self.failed
         blend = 1.0 - math.exp(-self._bandwidth * dt)
+        missing = []
         for index in (0, 1):
             expected = self._expected[index] + blend * (commands[index] - self._expected[index])
             self._expected[index] = expected
-            miss = abs(measured[index] - expected)
-            if miss > self.absolute_n + self.relative * abs(expected):
-                self._misses[index] += 1
-            else:
-                self._misses[index] = 0
+            missing.append(abs(measured[index] - expected)
+                           > self.absolute_n + self.relative * abs(expected))
+        if all(missing) and not any(self.failed):
+            missing = [False, False]  # a common cause, not two actuator faults
+        for index in (0, 1):
+            self._misses[index] = self._misses[index] + 1 if missing[index] else 0
             if not self.failed[index] and self._misses[index] >= self.detect_samples:
                 self.failed[index] = True
                 self.reasons[index] = (
                     f'actuator_{index + 1} measured {measured[index]:.1f} N against '
-                    f'{expected:.1f} N expected for {self._misses[index]} samples')
+                    f'{self._expected[index]:.1f} N expected for {self._misses[index]} samples')
         return self.failed

@@ -44,6 +44,8 @@ def test_a_failing_actuator_is_detected_in_detect_samples(fault):
 
 def test_a_failure_stays_latched_until_cleared():
     monitor = ActuatorHealthMonitor(detect_samples=3)
+    for force in _lagged(100.0, 200, 50.0):
+        monitor.update((100.0, 100.0), (force, force), DT)
     for _ in range(3):
         monitor.update((100.0, 100.0), (100.0, 0.0), DT)
     assert monitor.failed[1]
@@ -70,3 +72,13 @@ def test_bad_samples_change_nothing():
 def test_invalid_settings_are_refused(kwargs, match):
     with pytest.raises(HealthError, match=match):
         ActuatorHealthMonitor(**kwargs)
+
+
+def test_both_missing_at_once_is_a_common_cause_not_two_failures():
+    """Lost commands or centred valves: both forces miss together; nothing is declared."""
+    monitor = ActuatorHealthMonitor(detect_samples=5)
+    for _ in range(100):
+        assert monitor.update((200.0, -150.0), (0.0, 0.0), DT) == [False, False]
+    for _ in range(5):  # then one alone misses: that one is declared
+        monitor.update((200.0, -150.0), (200.0, 0.0), DT)
+    assert monitor.failed == [False, True]
