@@ -18,6 +18,7 @@ EXECUTABLES = {
     'recorder': 'dualjoint_ros.tools.recorder:main',
     'loop_benchmark': 'dualjoint_ros.tools.loop_benchmark:main',
     'relay_ring': 'dualjoint_ros.tools.relay_ring:main',
+    'experiment': 'dualjoint_ros.tools.experiment:main',
 }
 
 setup(
