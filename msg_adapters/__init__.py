@@ -2,8 +2,10 @@
 Conversions between the ROS messages of dualjoint_ros and the core's plain values.
 
 Every ``*_from_msg`` function validates what it reads and raises :class:`MessageError` naming
-what was wrong; every ``*_to_msg`` function refuses non-finite numbers the same way, so a node
-can never publish NaN or infinity.
+what was wrong; every ``*_to_msg`` function refuses non-finite numbers and stamps that are not
+positive or do not fit builtin_interfaces/Time the same way, so a node can never publish NaN,
+infinity or a message its consumer must refuse.  A refused build leaves a reused ``msg`` as it
+was.
 """
 
 from msg_adapters.diagnostics import diagnostic_array, diagnostic_status

@@ -12,13 +12,13 @@ from sensor_msgs.msg import JointState
 
 from dualjoint_ros.core.signals import ActuatorReading, ForceCommand, JointReading
 from msg_adapters.errors import MessageError
+from msg_adapters.time import split_stamp
 
 ACTUATOR_NAMES = ('actuator_1', 'actuator_2')
 JOINT_NAME = 'joint'
 _ACTUATOR_NAMES = list(ACTUATOR_NAMES)  # lists: msg.name is a list and compares with lists
 _JOINT_NAMES = [JOINT_NAME]
 _IN_ORDER = {1: [0], 2: [0, 1]}
-_NS = 1_000_000_000
 # header.frame_id of a watchdog's safe output (zero torque or zero force): stamped with the
 # moment it was issued, it answers no sample, and consumers can tell it from a real command.
 SAFE_OUTPUT = 'safe_output'
@@ -51,9 +51,19 @@ def _field(msg, field, order, finite=True):
     return picked
 
 
+def _numbers(values, what):
+    """Return values as floats, refusing anything that is not a real number."""
+    out = []
+    for name, value in zip(what, values):
+        if isinstance(value, bool) or not isinstance(value, (float, int)):
+            raise MessageError(f'refusing to publish {name} = {value!r}: not a number')
+        out.append(float(value))
+    return out
+
+
 def _finite(values, what):
     """Return values as floats, refusing non-finite ones (nothing non-finite is published)."""
-    out = [float(v) for v in values]
+    out = _numbers(values, what)
     for name, value in zip(what, out):
         if not math.isfinite(value):
             raise MessageError(f'refusing to publish non-finite {name} ({value})')
@@ -61,13 +71,19 @@ def _finite(values, what):
 
 
 def _joint_state(msg, stamp_ns, names, position=(), velocity=(), effort=(), safe=False):
-    """Fill msg (or a new JointState) with a stamp, the names and the arrays."""
+    """
+    Fill msg (or a new JointState) with a stamp, the names and the arrays.
+
+    The stamp is checked first (MessageError if it is not positive or does not fit Time), so a
+    refused build leaves a reused msg untouched.
+    """
+    sec, nanosec = split_stamp(stamp_ns)
     if msg is None:
         msg = JointState(name=list(names))
     elif msg.name != names:
         msg.name = list(names)
     stamp = msg.header.stamp
-    stamp.sec, stamp.nanosec = divmod(stamp_ns, _NS)
+    stamp.sec, stamp.nanosec = sec, nanosec
     msg.header.frame_id = SAFE_OUTPUT if safe else ''
     msg.position = position
     msg.velocity = velocity
@@ -101,8 +117,7 @@ def actuator_reading_to_msg(reading, stamp_ns, dropout=False, msg=None):
     Only with ``dropout`` (a sensor dropout injected on purpose in the simulated plant) may a
     length be non-finite, the way a failed sensor reads.
     """
-    rho = [float(reading.rho_1), float(reading.rho_2)] if dropout else _finite(
-        (reading.rho_1, reading.rho_2), ('rho_1', 'rho_2'))
+    rho = (_numbers if dropout else _finite)((reading.rho_1, reading.rho_2), ('rho_1', 'rho_2'))
     rho_dot = _finite((reading.rho_1_dot, reading.rho_2_dot), ('rho_1_dot', 'rho_2_dot'))
     force = _finite((reading.force_1, reading.force_2), ('force_1', 'force_2'))
     return _joint_state(msg, stamp_ns, _ACTUATOR_NAMES, rho, rho_dot, force)

@@ -16,10 +16,11 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
 from msg_adapters.errors import MessageError
 from msg_adapters.joint_state import JOINT_NAME
-from msg_adapters.time import stamp_from_ns, stamp_to_ns
+from msg_adapters.time import split_stamp, stamp_to_ns
 
 MAX_POINTS = 10000
 _NS = 1_000_000_000
+_MAX_OFFSET_NS = (2**31 - 1) * _NS + _NS - 1  # Duration: int32 seconds
 
 
 def _value(point, index, field):
@@ -44,7 +45,11 @@ def reference_from_msg(msg):
     start = stamp_to_ns(msg.header.stamp)
     offsets, points = [], []
     for index, point in enumerate(msg.points):
-        offset = point.time_from_start.sec * _NS + point.time_from_start.nanosec
+        duration = point.time_from_start
+        if duration.nanosec >= _NS:
+            raise MessageError(f'points[{index}].time_from_start.nanosec must be below 1e9, '
+                               f'got {duration.nanosec}')
+        offset = duration.sec * _NS + duration.nanosec
         if offset < 0 or (offsets and offset <= offsets[-1]) or (not offsets and offset != 0):
             raise MessageError(
                 f'points[{index}].time_from_start must increase from 0, got {offset} ns')
@@ -55,18 +60,41 @@ def reference_from_msg(msg):
     return ReferencePreview(start, tuple(offsets), tuple(points))
 
 
+def _point_value(index, field, value):
+    """Return value as a float, refusing a non-number or a non-finite number."""
+    if isinstance(value, bool) or not isinstance(value, (float, int)) or not math.isfinite(
+            value):
+        raise MessageError(f'refusing to publish non-finite points[{index}].{field} ({value!r})')
+    return float(value)
+
+
 def reference_to_msg(preview, msg=None):
-    """Build joint/reference from a ReferencePreview (filling msg if one is given)."""
-    points = []
-    for offset, point in zip(preview.offsets_ns, preview.points):
-        values = (float(point.position), float(point.velocity), float(point.acceleration))
-        if not all(math.isfinite(v) for v in values):
-            raise MessageError(f'refusing to publish a non-finite reference {values}')
+    """
+    Build joint/reference from a ReferencePreview (filling msg if one is given).
+
+    Refuses (MessageError) what reference_from_msg would refuse: a non-finite value, no points
+    or more than MAX_POINTS, offsets not increasing from 0 or beyond a Duration, a stamp that
+    is not positive or does not fit Time.  A refused build leaves msg untouched.
+    """
+    sec, nanosec = split_stamp(preview.start_ns)
+    offsets, values = preview.offsets_ns, preview.points
+    if not 0 < len(values) <= MAX_POINTS or len(offsets) != len(values):
+        raise MessageError(f'refusing to publish {len(values)} points with {len(offsets)} '
+                           f'offsets: points must hold 1 to {MAX_POINTS}, one per offset')
+    points, previous = [], -1
+    for index, (offset, point) in enumerate(zip(offsets, values)):
+        if type(offset) is not int or offset <= previous or offset > _MAX_OFFSET_NS or (
+                index == 0 and offset != 0):
+            raise MessageError(f'refusing to publish points[{index}].time_from_start = '
+                               f'{offset!r} ns: offsets must increase from 0 (int32 seconds)')
+        previous = offset
         points.append(JointTrajectoryPoint(
-            positions=values[:1], velocities=values[1:2], accelerations=values[2:],
+            positions=[_point_value(index, 'positions', point.position)],
+            velocities=[_point_value(index, 'velocities', point.velocity)],
+            accelerations=[_point_value(index, 'accelerations', point.acceleration)],
             time_from_start=Duration(sec=offset // _NS, nanosec=offset % _NS)))
     if msg is None:
         msg = JointTrajectory(header=Header(), joint_names=[JOINT_NAME])
-    msg.header.stamp = stamp_from_ns(preview.start_ns)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
     msg.points = points
     return msg

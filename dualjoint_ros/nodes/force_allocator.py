@@ -130,11 +130,11 @@ class ForceAllocatorNode(DualJointNode):
 
     def on_effort(self, msg):
         """Allocate one torque command (once its sample's joint/state is here) and publish."""
+        stamp = stamp_to_ns(msg.header.stamp)  # a malformed message is dropped, safe or not
+        tau = effort_from_msg(msg)
         if is_safe_output(msg):  # the controller is in its safe state: so is the allocator
             self._zero_forces(self.now_ns())
             return
-        stamp = stamp_to_ns(msg.header.stamp)
-        tau = effort_from_msg(msg)
         self.command_input.arrived(self.now_ns())
         if self.state_stamp_ns is not None and stamp > self.state_stamp_ns:
             self.pending = (stamp, tau)
