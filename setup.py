@@ -17,6 +17,7 @@ EXECUTABLES = {
     'monitor': 'dualjoint_ros.tools.monitor:main',
     'recorder': 'dualjoint_ros.tools.recorder:main',
     'loop_benchmark': 'dualjoint_ros.tools.loop_benchmark:main',
+    'soak': 'dualjoint_ros.tools.soak:main',
     'relay_ring': 'dualjoint_ros.tools.relay_ring:main',
     'experiment': 'dualjoint_ros.tools.experiment:main',
 }

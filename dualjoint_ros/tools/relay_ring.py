@@ -4,11 +4,12 @@ relay_ring: the bare baseline of the loop benchmark, four plain rclpy nodes in a
 A plant-like source publishes a sensor_msgs/JointState on a timer at ``rate_hz`` (or, with
 ``lockstep``, as soon as the previous sample is answered); three relays copy the stamp into a
 message of the shape the system sends on that hop and forward it; the source accounts the
-answer exactly as hydraulic_plant does (deadline hit when the answer arrives before the next
-sample is due, latency = arrival time - sample stamp, timer jitter) and reports the same
-/diagnostics keys once a second.  No computation anywhere: what it measures is rclpy, the
-executor and DDS alone, with the same QoS (LOOP_QOS) and the same executor and spin loop
-(``dualjoint_ros.nodes.base.run``) as the system.
+answer exactly as hydraulic_plant does (a hit when the answer carrying the sample's stamp
+arrives before the next sample is due, a miss otherwise; latency = arrival time - the time the
+sample was sent; timer jitter) and reports the same /diagnostics keys once a steady second.
+No computation anywhere: what it measures is rclpy, the executor and DDS alone, with the same
+QoS (LOOP_QOS) and the same executor and spin loop (``dualjoint_ros.nodes.base.run``) as the
+system.
 
     relay_ring --layout composed --rate 1000            # all four nodes in one process
     relay_ring --layout separate --role source --rate 1000
@@ -19,13 +20,14 @@ import argparse
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
+from dualjoint_ros.core.metrics import percentile
 from dualjoint_ros.core.parameters import ParameterError
 from dualjoint_ros.nodes.base import DIAGNOSTICS_PERIOD, DIAGNOSTICS_QOS, LOOP_QOS, run
-from dualjoint_ros.tools.statistics import percentile
 from msg_adapters import (
     ACTUATOR_NAMES,
     diagnostic_array,
@@ -39,7 +41,7 @@ from msg_adapters import (
 TOPICS = ('ring/sample', 'ring/hop_1', 'ring/hop_2', 'ring/command')
 ROLES = ('source', 'relay_1', 'relay_2', 'relay_3')
 LAYOUTS = ('separate', 'composed')
-LOCKSTEP_RESTART = 0.1  # s: in lockstep, a sample unanswered this long is sent again
+LOCKSTEP_RESTART = 0.1  # s (wall): in lockstep, a sample unanswered this long is a miss
 
 
 def _shaped(names, position=False, velocity=False, effort=False):
@@ -64,6 +66,7 @@ class RingSource(Node):
         self.period = 1.0 / self.rate_hz
         self.sample = _shaped(ACTUATOR_NAMES, position=True, velocity=True, effort=True)
         self.sample_stamp_ns = None
+        self.sent_ns = 0
         self.answered = True
         self.last_tick_ns = None
         self.cycles = 0
@@ -71,67 +74,75 @@ class RingSource(Node):
         self.deadline_misses = 0
         self.latencies = []
         self.jitters = []
-        self._cycles_at_report = 0
-        self._last_report_ns = self.now_ns()
         self.publisher = self.create_publisher(JointState, TOPICS[0], LOOP_QOS)
         self.create_subscription(JointState, TOPICS[-1], self.on_answer, LOOP_QOS)
         self._diagnostics = self.create_publisher(
             DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
-        self.create_timer(LOCKSTEP_RESTART if self.lockstep else self.period, self.on_timer)
+        # As the nodes' diagnostics: on the steady clock, rates per steady second.
+        self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._cycles_at_report = 0
+        self._last_report_steady_ns = self._steady_clock.now().nanoseconds
+        self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics,
+                          clock=self._steady_clock)
+        if self.lockstep:
+            self.create_timer(LOCKSTEP_RESTART, self.on_lockstep_check)
+            self.tick(self.now_ns())
+        else:
+            self.create_timer(self.period, self.on_timer)
 
     def now_ns(self):
         """Return the node clock's time in ns, read as the plant reads it."""
         return self.get_clock().now().nanoseconds
 
     def on_answer(self, msg):
-        """Account the deadline and latency of the sample the answer carries the stamp of."""
+        """Count a deadline hit and the latency of the sample whose stamp the answer carries."""
         stamp = stamp_to_ns(msg.header.stamp)
         now = self.now_ns()
-        if stamp == self.sample_stamp_ns and not self.answered:
-            self.answered = True
-            self.latencies.append((now - stamp) * 1e-9)
-            if self.lockstep:
-                self.tick(now)
+        if stamp != self.sample_stamp_ns or self.answered:
+            return
+        self.answered = True
+        self.deadline_hits += 1
+        self.latencies.append((now - self.sent_ns) * 1e-9)
+        if self.lockstep:
+            self.tick(self.now_ns())
 
     def on_timer(self):
-        """Publish the next sample (in lockstep: only to restart an unanswered ring)."""
+        """Real-time mode: count an unanswered sample a miss, publish the next one."""
         now = self.now_ns()
-        if self.lockstep:
-            if self.last_tick_ns is None or (now - self.last_tick_ns) * 1e-9 > LOCKSTEP_RESTART:
-                self.answered = True
-                self.tick(now)
-            return
-        self.tick(now)
-
-    def tick(self, now):
-        """Count the previous sample a hit or a miss, then publish a new one stamped now."""
-        if self.last_tick_ns is not None and not self.lockstep:
+        if self.last_tick_ns is not None:
             self.jitters.append(abs((now - self.last_tick_ns) * 1e-9 - self.period))
         self.last_tick_ns = now
-        if self.sample_stamp_ns is not None:
-            if self.answered:
-                self.deadline_hits += 1
-            else:
-                self.deadline_misses += 1
+        if not self.answered:
+            self.deadline_misses += 1
+        self.tick(now)
+
+    def on_lockstep_check(self):
+        """Lockstep: a sample unanswered for LOCKSTEP_RESTART s is a miss; send the next one."""
+        if not self.answered and (self.now_ns() - self.sent_ns) * 1e-9 > LOCKSTEP_RESTART:
+            self.deadline_misses += 1
+            self.tick(self.now_ns())
+
+    def tick(self, stamp_ns):
+        """Publish a new sample stamped stamp_ns."""
         self.cycles += 1
-        self.sample_stamp_ns = now
+        self.sample_stamp_ns = stamp_ns
         self.answered = False
-        self.sample.header.stamp = stamp_from_ns(now)
+        self.sample.header.stamp = stamp_from_ns(stamp_ns)
+        self.sent_ns = self.now_ns()
         self.publisher.publish(self.sample)
 
     def publish_diagnostics(self):
         """Publish the plant's keys: rate, deadline hit rate, latency and jitter percentiles."""
-        now = self.now_ns()
-        elapsed = (now - self._last_report_ns) * 1e-9
+        steady = self._steady_clock.now().nanoseconds
+        elapsed = (steady - self._last_report_steady_ns) * 1e-9
         rate = (self.cycles - self._cycles_at_report) / elapsed if elapsed > 0 else 0.0
-        self._last_report_ns, self._cycles_at_report = now, self.cycles
+        self._last_report_steady_ns, self._cycles_at_report = steady, self.cycles
         total = self.deadline_hits + self.deadline_misses
         latencies, self.latencies = self.latencies, []
         jitters, self.jitters = self.jitters, []
-        values = {'achieved_rate_hz': rate,
+        values = {'achieved_rate_hz': rate, 'lockstep': self.lockstep,
                   'deadline_hit_rate': self.deadline_hits / total if total else 0.0,
-                  'deadline_misses': self.deadline_misses, 'lockstep': self.lockstep}
+                  'deadline_misses': self.deadline_misses}
         self.deadline_hits = self.deadline_misses = 0
         for name, data in (('latency', latencies), ('jitter', jitters)):
             if data:
@@ -141,7 +152,7 @@ class RingSource(Node):
         level, message = ('OK', 'relaying') if latencies else ('ERROR', 'no answer in 1 s')
         status = diagnostic_status(
             self.get_fully_qualified_name(), 'relay_ring', level, message, values)
-        self._diagnostics.publish(diagnostic_array(now, [status]))
+        self._diagnostics.publish(diagnostic_array(self.now_ns(), [status]))
 
 
 class RingRelay(Node):
@@ -187,8 +198,8 @@ class RingRelay3(RingRelay):
 NODE_CLASSES = dict(zip(ROLES, (RingSource, RingRelay1, RingRelay2, RingRelay3), strict=True))
 
 
-def parse_args(argv=None):
-    """Return (options, ROS arguments) of the command line."""
+def parse_args(argv):
+    """Return (options, ROS arguments after --ros-args) of the command line argv."""
     argv = list(argv)
     ros_args = []
     if '--ros-args' in argv:
