@@ -1,0 +1,659 @@
+"""
+Shared tools of the fault-injection suite: a running system, recordings and their analysis.
+
+A :class:`System` is the five executables started as separate processes (each its own Python
+process, as a user runs them) with a probe that records the loop topics and /diagnostics.
+Every stamp on the loop topics is a plant sample time; in real-time mode it is the system clock
+(``time.time_ns()`` in the test is the same clock), so the moment a fault is set in the test
+can be compared with the samples around it.  The analysis helpers work on the recorded
+messages only: tracking error against the recorded reference preview, which fusion mode
+produced each joint/state, when the plant's actuator torque reached zero, which samples the
+probe missed.  ``TABLE`` collects the suite's summary (written by conftest.py at the end).
+"""
+
+from bisect import bisect_right
+import itertools
+import math
+import os
+from pathlib import Path
+import struct
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from ros_helpers import Probe, Processes, wait_until
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+import yaml
+
+from dualjoint_ros.core.geometry import Geometry
+from dualjoint_ros.core.sensing import velocity_from_length_rates
+from msg_adapters import reference_from_msg, stamp_to_ns
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / 'config' / 'dualjoint.yaml'
+LOCKSTEP = ROOT / 'config' / 'lockstep.yaml'
+NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
+         'reference_generator')
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
+                        reliability=ReliabilityPolicy.RELIABLE)
+INPUT_TIMEOUT_NS = 50_000_000  # the default input_timeout of every node (config/dualjoint.yaml)
+WATCHDOG_PERIOD_NS = 10_000_000  # controller and allocator check their inputs every 10 ms
+DIAGNOSTICS_PERIOD_S = 1.0
+GEOMETRY = Geometry()  # the default geometry of config/dualjoint.yaml
+MIN_MOMENT_ARM = 1e-3  # m/rad, as in the fusion node
+STALL_GAP_NS = 15_000_000  # a loop gap longer than 7 sample periods is a stall of the machine
+STALL_SETTLE_NS = 300_000_000  # about one closed-loop time constant (crossover 15 rad/s) x 4
+SAFE_TORQUE = 0.05  # N m: actuator torque J^T f on joint/true_state with both valves centred
+# The task of every live test: a sine of 0.2 rad at 0.5 Hz about 0.785 rad.
+SINE = {'profile': 'sine', 'offset': 0.785, 'amplitude': 0.2, 'frequency_hz': 0.5}
+LEVELS = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
+          DiagnosticStatus.ERROR: 'ERROR', DiagnosticStatus.STALE: 'STALE'}
+
+
+def now_ns():
+    """Return the system clock in ns: the clock of the plant's stamps in real-time mode."""
+    return time.time_ns()
+
+
+def _yaml_value(value):
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return f"'{value}'"
+    return repr(value)
+
+
+def write_params(path, overrides):
+    """Write a ROS params file: node name -> {parameter: value}; return its path as str."""
+    lines = []
+    for node, values in overrides.items():
+        lines += [f'{node}:', '  ros__parameters:']
+        lines += [f'    {name}: {_yaml_value(value)}' for name, value in values.items()]
+    Path(path).write_text('\n'.join(lines) + '\n')
+    return str(path)
+
+
+class Diagnostics:
+    """
+    Every DiagnosticStatus of one namespace received on /diagnostics, with its arrival (ns).
+
+    /diagnostics is absolute: statuses of other systems on the domain (another test run that
+    drew the same ROS_DOMAIN_ID) are ignored; names are kept without the namespace, so
+    '/sensor_fusion' is this system's fusion.
+    """
+
+    def __init__(self, node, namespace=''):
+        self.history = []
+        self.latest = {}
+        self.prefix = namespace.rstrip('/')
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._keep, 100)
+
+    def _keep(self, msg):
+        arrived = now_ns()
+        for status in msg.status:
+            if not status.name.startswith(self.prefix + '/'):
+                continue
+            name = status.name[len(self.prefix):]
+            entry = (arrived, name, status.level, status.message,
+                     {kv.key: kv.value for kv in status.values})
+            self.history.append(entry)
+            self.latest[name] = entry
+
+    def level(self, name):
+        """Return the latest level byte of node name (a full name, '/sensor_fusion')."""
+        entry = self.latest.get(name)
+        return None if entry is None else entry[2]
+
+    def all_ok(self, names=NODES, namespace=''):
+        return all(self.level(f'{namespace}/{name}') == DiagnosticStatus.OK for name in names)
+
+    def first(self, name, after_ns, predicate=lambda entry: True):
+        """Return the first report of name arrived after after_ns that satisfies predicate."""
+        for entry in list(self.history):
+            if entry[0] > after_ns and entry[1] == name and predicate(entry):
+                return entry
+        return None
+
+    def wait(self, name, after_ns, predicate, timeout):
+        """Wait for a report of name after after_ns satisfying predicate; return it or None."""
+        return wait_until(lambda: self.first(name, after_ns, predicate), timeout)
+
+    def dropped(self, name):
+        """Return the latest dropped_messages count of node name (0 before any report)."""
+        entry = self.latest.get(name)
+        return 0 if entry is None else int(entry[4].get('dropped_messages', '0'))
+
+    def dropped_total(self, names=NODES):
+        return sum(self.dropped(f'/{name}') for name in names)
+
+
+def is_level(level):
+    """Return a predicate on a diagnostics entry: the level is level."""
+    return lambda entry: entry[2] == level
+
+
+_U32 = struct.Struct('<I')
+_STAMP = struct.Struct('<iI')
+
+
+class Sample:
+    """The fields of one JointState the analysis reads: stamp (ns), frame_id and the arrays."""
+
+    __slots__ = ('stamp', 'frame_id', 'name', 'position', 'velocity', 'effort')
+
+
+def parse_joint_state(data):
+    """
+    Return the Sample of one serialized sensor_msgs/JointState (little-endian CDR).
+
+    About 3 us against 30-150 us for rclpy's deserialize_message: the probe records four
+    500 Hz topics raw and parses them only for the analysis.
+    """
+    buf = memoryview(data)[4:]  # after the encapsulation header; alignment counts from here
+    sec, nanosec = _STAMP.unpack_from(buf, 0)
+    size, = _U32.unpack_from(buf, 8)
+    sample = Sample()
+    sample.stamp = sec * 1_000_000_000 + nanosec
+    sample.frame_id = bytes(buf[12:11 + size]).decode() if size else ''
+    offset = (12 + size + 3) & ~3
+    count, = _U32.unpack_from(buf, offset)
+    offset += 4
+    names = []
+    for _ in range(count):
+        offset = (offset + 3) & ~3
+        size, = _U32.unpack_from(buf, offset)
+        names.append(bytes(buf[offset + 4:offset + 3 + size]).decode())
+        offset += 4 + size
+    arrays = []
+    for _ in range(3):
+        offset = (offset + 3) & ~3
+        count, = _U32.unpack_from(buf, offset)
+        offset += 4
+        if count:
+            offset = (offset + 7) & ~7
+        arrays.append(struct.unpack_from(f'<{count}d', buf, offset))
+        offset += 8 * count
+    sample.name = names
+    sample.position, sample.velocity, sample.effort = arrays
+    return sample
+
+
+class JointStateLog:
+    """Serialized JointStates as received (cheap callback), parsed when first read."""
+
+    def __init__(self):
+        self.raw = []
+        self._parsed = []
+        self._lock = threading.Lock()
+
+    def _parse(self):
+        with self._lock:
+            for data in self.raw[len(self._parsed):len(self.raw)]:
+                self._parsed.append(parse_joint_state(data))
+            return self._parsed
+
+    def __len__(self):
+        return len(self.raw)
+
+    def __bool__(self):
+        return bool(self.raw)
+
+    def __getitem__(self, index):
+        return self._parse()[index]
+
+    def __iter__(self):
+        return iter(list(self._parse()))
+
+
+class FastProbe(Probe):
+    """
+    The test probe of ros_helpers, spun by rclpy's EventsExecutor.
+
+    Four loop topics at 500 Hz are more than the SingleThreadedExecutor keeps up with on a
+    small machine (it fell 0.5 s behind on the 2-core test VM, loading the system under test);
+    the EventsExecutor takes them with a fraction of the CPU.
+    """
+
+    def __init__(self, domain_id, namespace='/'):
+        import threading
+
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.experimental import EventsExecutor
+
+        self._rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node('test_probe', namespace=namespace, context=self.context)
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._running = True
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        self._clients = {}
+
+    def parameter_client(self, node_name, timeout=15.0):
+        """Return the parameter client of node_name, made once (a new one needs discovery)."""
+        if node_name not in self._clients:
+            self._clients[node_name] = super().parameter_client(node_name, timeout)
+        return self._clients[node_name]
+
+
+_NAMESPACES = itertools.count()
+
+
+class System:
+    """
+    The five nodes as processes on a private domain, and a probe recording the loop.
+
+    The nodes run in a namespace of their own (/f<pid>_<n>): on a machine where other test
+    runs may draw the same ROS_DOMAIN_ID, no topic, service or diagnostics name of theirs can
+    be taken for this system's.
+    """
+
+    def __init__(self, tmp_dir, domain_id, params=None, topics=('truth',), label='',
+                 lockstep=False, nodes=NODES):
+        self.tmp_dir = Path(tmp_dir)
+        self.domain_id = domain_id
+        self.params = dict(params or {})
+        self.label = label
+        self.namespace = f'/f{os.getpid()}_{next(_NAMESPACES)}'
+        self.lockstep = lockstep
+        self.processes = Processes(domain_id, self.tmp_dir)
+        self.nodes = {}
+        self.probe = None
+        self._restarts = 0
+        # A params file's node keys name nodes in the root namespace: this system's file
+        # names them in its own, and takes the lockstep settings over the same way.
+        params = {}
+        if lockstep:
+            for key, values in yaml.safe_load(LOCKSTEP.read_text()).items():
+                params[key] = dict(values['ros__parameters'])
+        for key, values in self.params.items():
+            params[key] = {**params.get(key, {}), **values}
+        self.params_file = write_params(
+            self.tmp_dir / f'{label}params.yaml',
+            {key if key.startswith('/') else f'{self.namespace}/{key}': values
+             for key, values in params.items()})
+        try:
+            self.probe = FastProbe(domain_id, self.namespace)
+            self.diagnostics = Diagnostics(self.probe.node, self.namespace)
+            self.recorded = {name: self._record(name) for name in topics}
+            for name in nodes:
+                self.start(name)
+        except BaseException:
+            self.close()
+            raise
+
+    _TOPICS = {'truth': (JointState, 'joint/true_state'),
+               'actuators': (JointState, 'actuators/state'),
+               'joint': (JointState, 'joint/state'),
+               'effort': (JointState, 'joint/effort_command'),
+               'force': (JointState, 'actuators/force_command'),
+               'reference': (JointTrajectory, 'joint/reference')}
+
+    def _record(self, name):
+        msg_type, topic = self._TOPICS[name]
+        if msg_type is not JointState:
+            return self.probe.collect(msg_type, topic, RECORD_QOS)
+        log = JointStateLog()
+        self.probe.node.create_subscription(msg_type, topic, log.raw.append, RECORD_QOS,
+                                            raw=True)
+        return log
+
+    def __getitem__(self, name):
+        return self.recorded[name]
+
+    def argv(self, name):
+        """Return the --ros-args of node name: the default file, this system's, its namespace."""
+        return ('--params-file', str(CONFIG), '--params-file', self.params_file,
+                '-r', f'__ns:={self.namespace}')
+
+    def start(self, name):
+        """Start (or restart) node name as its own process."""
+        label = f'{self.label}{name}' + (f'.{self._restarts}' if name in self.nodes else '')
+        self._restarts += name in self.nodes
+        self.nodes[name] = self.processes.start(name, *self.argv(name), label=label)
+        return self.nodes[name]
+
+    def wait_all_ok(self, timeout=60.0):
+        assert wait_until(lambda: self.diagnostics.all_ok(), timeout), {
+            name: (LEVELS.get(entry[2]), entry[3])
+            for name, entry in self.diagnostics.latest.items()}
+
+    def caught_up(self, until_ns, timeout=5.0):
+        """Wait until the probe has received the plant's samples up to until_ns."""
+        truth = self['truth']
+        assert wait_until(lambda: truth and stamp(truth[-1]) >= until_ns, timeout, 0.01), \
+            'the probe fell behind the plant (or the plant stopped)'
+
+    def set(self, node, values):
+        """Set parameters live; assert they were taken; return (request_ns, reply_ns)."""
+        request = now_ns()
+        results = self.probe.set_parameters(node, values)
+        reply = now_ns()
+        assert all(result.successful for result in results), [r.reason for r in results]
+        return request, reply
+
+    def trigger(self, service, timeout=10.0):
+        """Call a std_srvs/Trigger service (absolute names in this namespace)."""
+        from std_srvs.srv import Trigger
+
+        if service.startswith('/'):
+            service = self.namespace + service
+        client = self.probe.node.create_client(Trigger, service)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout), f'{service} not found'
+            request = now_ns()
+            future = client.call_async(Trigger.Request())
+            assert wait_until(future.done, timeout, 0.005), f'{service} did not answer'
+            return request, future.result()
+        finally:
+            self.probe.node.destroy_client(client)
+
+    def alive(self, names=NODES):
+        return {name: self.nodes[name].poll() is None for name in names}
+
+    def close(self):
+        if self.probe is not None:
+            self.probe.close()
+        self.processes.stop_all()
+
+
+# -- analysis of the recordings ------------------------------------------------------------------
+def stamp(msg):
+    """Return the stamp (ns) of a Sample or a message."""
+    return msg.stamp if isinstance(msg, Sample) else stamp_to_ns(msg.header.stamp)
+
+
+def in_window(msgs, start_ns, end_ns=None):
+    """Return the Samples stamped in [start_ns, end_ns] (not the watchdogs' safe outputs)."""
+    end_ns = math.inf if end_ns is None else end_ns
+    return [msg for msg in list(msgs)
+            if start_ns <= msg.stamp <= end_ns and msg.frame_id != 'safe_output']
+
+
+def safe_outputs(msgs, start_ns, end_ns=None):
+    """Return the watchdogs' safe outputs (frame_id safe_output) stamped in the window."""
+    end_ns = math.inf if end_ns is None else end_ns
+    return [msg for msg in list(msgs)
+            if start_ns <= msg.stamp <= end_ns and msg.frame_id == 'safe_output']
+
+
+class ReferenceTrack:
+    """The reference at any stamp, from the recorded joint/reference previews."""
+
+    def __init__(self, msgs):
+        previews = sorted((reference_from_msg(msg) for msg in list(msgs)),
+                          key=lambda preview: preview.start_ns)
+        self.starts = [preview.start_ns for preview in previews]
+        self.previews = previews
+
+    def at(self, stamp_ns):
+        """
+        Return the reference position at stamp_ns, or None where it is not known.
+
+        Not known: before the first preview, or more than 50 ms (the controller's largest
+        extrapolation) past the end of the latest one, e.g. while the probe has not yet
+        discovered a restarted reference generator.
+        """
+        index = bisect_right(self.starts, stamp_ns) - 1
+        if index < 0 or stamp_ns > self.previews[index].end_ns + 50_000_000:
+            return None
+        return self.previews[index].at(stamp_ns, 0.05).position
+
+
+def tracking_errors(system, start_ns, end_ns=None):
+    """Return [(stamp, reference - true angle)] over the window, from joint/true_state."""
+    track = ReferenceTrack(system['reference'])
+    errors = []
+    for msg in in_window(system['truth'], start_ns, end_ns):
+        reference = track.at(stamp(msg))
+        if reference is not None:
+            errors.append((stamp(msg), reference - msg.position[0]))
+    return errors
+
+
+def rms(values):
+    values = list(values)
+    return math.sqrt(sum(v * v for v in values) / len(values)) if values else math.nan
+
+
+def error_stats(errors):
+    """Return (rms, max abs) of [(stamp, error)] in rad."""
+    values = [error for _, error in errors]
+    return rms(values), max((abs(v) for v in values), default=math.nan)
+
+
+def loop_stalls(system, start_ns, end_ns, gap_ns=STALL_GAP_NS):
+    """
+    Return [(stamp, gap)] where the loop answered no sample for more than gap_ns.
+
+    Every force command answers one plant sample and carries its stamp: a gap between two
+    consecutive answered stamps is a stall of some process on the loop (the test machine
+    descheduling it) or a run of skipped samples.  A stall makes the plant hold its last
+    force open loop for that long: tracking error that no node can prevent.
+    """
+    stamps = sorted({stamp(msg) for msg in in_window(system['force'], start_ns, end_ns)})
+    return [(b, b - a) for a, b in zip(stamps, stamps[1:]) if b - a > gap_ns]
+
+
+def clean_errors(system, errors, start_ns, end_ns, settle_ns=STALL_SETTLE_NS):
+    """
+    Return (errors outside stalls, number of stalls).
+
+    Drops the samples during each loop stall and settle_ns after it, so that a bound on the
+    rest measures the control, not the scheduling of the test machine.
+    """
+    stalls = loop_stalls(system, start_ns, end_ns)
+    spans = [(end - gap, end + settle_ns) for end, gap in stalls]
+    kept = [(s, e) for s, e in errors if not any(a <= s <= b for a, b in spans)]
+    return kept, len(stalls)
+
+
+def wait_tracking(system, bound=10e-3, hold_ns=500_000_000, timeout=10.0, required=True):
+    """
+    Wait until the joint tracks again: abs(error) <= bound for hold_ns, outside stalls.
+
+    Each live test starts with it, so that one test's aftermath (a joint that coasted away)
+    never counts against the next.  Returns the time it took (s), or None if the joint did
+    not track within timeout (an AssertionError instead when required).
+    """
+    start = time.monotonic()
+
+    def tracking():
+        end = now_ns()
+        system.caught_up(end)
+        begin = end - hold_ns
+        errors, _ = clean_errors(system, tracking_errors(system, begin, end), begin, end)
+        return len(errors) > 50 and all(abs(e) <= bound for _, e in errors)
+    if wait_until(tracking, timeout, 0.2):
+        return time.monotonic() - start
+    assert not required, \
+        f'the joint did not track the sine within {1e3 * bound:.0f} mrad for {timeout} s'
+    return None
+
+
+def latched_failures(system, start_ns, end_ns=None):
+    """
+    Return the actuators the allocator sends exactly 0 N while the other one carries force.
+
+    That is how a failure declared by its fault detection shows in the force commands (the
+    two-norm allocation never gives exactly 0 N to one actuator): 'both' when both get 0 N
+    in answers (not safe outputs) while the controller asks for torque.
+    """
+    commands = in_window(system['force'], start_ns, end_ns)
+    failed = set()
+    for msg in commands:
+        zero = [msg.effort[0] == 0.0, msg.effort[1] == 0.0]
+        if all(zero):
+            failed.add('both')
+        elif any(zero):
+            failed.add(f'actuator_{zero.index(True) + 1}')
+    return sorted(failed)
+
+
+def back_within(errors, after_ns, bound, hold_ns=500_000_000):
+    """Return the first stamp >= after_ns from which abs(error) <= bound for hold_ns."""
+    candidate = None
+    for stamp_ns, error in errors:
+        if stamp_ns < after_ns:
+            continue
+        if abs(error) > bound:
+            candidate = None
+            continue
+        if candidate is None:
+            candidate = stamp_ns
+        if stamp_ns - candidate >= hold_ns:
+            return candidate
+    return None
+
+
+def zero_torque_from(system, after_ns, end_ns, bound=SAFE_TORQUE):
+    """
+    Return the first stamp >= after_ns from which the true actuator torque stays <= bound.
+
+    joint/true_state effort is J^T f of the simulated actuator forces: with both valves
+    centred it decays to zero within a few ms.  None if it never settles before end_ns.
+    """
+    samples = [(stamp(msg), abs(msg.effort[0]))
+               for msg in in_window(system['truth'], after_ns, end_ns)]
+    first = None
+    for stamp_ns, torque in samples:
+        if torque > bound:
+            first = None
+        elif first is None:
+            first = stamp_ns
+    return first if samples else None
+
+
+def max_torque(system, start_ns, end_ns=None):
+    """Return max |J^T f| on joint/true_state over the window (N m)."""
+    return max((abs(msg.effort[0]) for msg in in_window(system['truth'], start_ns, end_ns)),
+               default=0.0)
+
+
+def finite_everywhere(msgs):
+    """Return True if every number of every recorded JointState is finite."""
+    return all(math.isfinite(v) for msg in list(msgs)
+               for v in (*msg.position, *msg.velocity, *msg.effort))
+
+
+def probe_missed(system, start_ns, end_ns):
+    """
+    Return how many plant samples the probe missed on one of joint/true_state, actuators/state.
+
+    The plant publishes both for every sample with the same stamp: a stamp seen on one and not
+    the other is a message lost between the plant and the probe (both reliable, no injected
+    loss on them).
+    """
+    truth = {stamp(msg) for msg in in_window(system['truth'], start_ns, end_ns)}
+    if 'actuators' not in system.recorded:
+        return 0
+    actuators = {stamp(msg) for msg in in_window(system['actuators'], start_ns, end_ns)}
+    inner = (max(min(truth), min(actuators)), min(max(truth), max(actuators))) \
+        if truth and actuators else (0, -1)
+    both = {s for s in truth | actuators if inner[0] <= s <= inner[1]}
+    return len(both - truth) + len(both - actuators)
+
+
+def plant_stamps(system, start_ns, end_ns=None):
+    """Return the sorted stamps of every plant sample seen (either plant topic)."""
+    stamps = {stamp(msg) for msg in in_window(system['truth'], start_ns, end_ns)}
+    if 'actuators' in system.recorded:
+        stamps |= {stamp(msg) for msg in in_window(system['actuators'], start_ns, end_ns)}
+    return sorted(stamps)
+
+
+def samples_between(system, start_ns, stamp_ns):
+    """Return the number of plant samples stamped in [start_ns, stamp_ns]."""
+    return len(plant_stamps(system, start_ns, stamp_ns))
+
+
+def fusion_modes(system, start_ns, end_ns=None):
+    """
+    Return [(stamp, mode)] for every joint/state: which sensors the fusion used for it.
+
+    The length faults leave the rate sensors untouched, and the fusion computes the joint
+    velocity from both rates by least squares (eq. 5) when it trusts both length sensors, from
+    rho_i_dot / j_i alone when it trusts only sensor i.  Recomputing both candidates from the
+    actuators/state of the same stamp tells, sample by sample, which the fusion used:
+    mode 'both', 'only_1', 'only_2' or '?' (no matching actuators/state received).
+    """
+    readings = {msg.stamp: msg.velocity for msg in in_window(system['actuators'], start_ns, end_ns)
+                if msg.name == ['actuator_1', 'actuator_2']}
+    modes = []
+    for msg in in_window(system['joint'], start_ns, end_ns):
+        reading = readings.get(stamp(msg))
+        mode = '?'
+        if reading is not None:
+            gamma, gamma_dot = msg.position[0], msg.velocity[0]
+            j_1, j_2 = GEOMETRY.jacobian(gamma)
+            rho_1_dot, rho_2_dot = reading
+            candidates = [('both', velocity_from_length_rates(j_1, j_2, rho_1_dot, rho_2_dot))]
+            if abs(j_1) > MIN_MOMENT_ARM:
+                candidates.append(('only_1', rho_1_dot / j_1))
+            if abs(j_2) > MIN_MOMENT_ARM:
+                candidates.append(('only_2', rho_2_dot / j_2))
+            matches = [name for name, value in candidates if abs(value - gamma_dot) < 1e-12]
+            mode = matches[0] if len(matches) == 1 else '?'
+        modes.append((stamp(msg), mode))
+    return modes
+
+
+def first_mode(modes, after_ns, wanted):
+    """Return the first stamp >= after_ns whose mode is in wanted, or None."""
+    return next((s for s, mode in modes if s >= after_ns and mode in wanted), None)
+
+
+def ms(ns):
+    """Return a duration in ns as ms (None stays None)."""
+    return None if ns is None else ns * 1e-6
+
+
+def since(stamp_ns, origin_ns):
+    """Return 'x.y ms' from origin_ns to stamp_ns, or 'never' when stamp_ns is None."""
+    if origin_ns is None:
+        return 'n/a'
+    return 'never' if stamp_ns is None else f'{(stamp_ns - origin_ns) * 1e-6:.1f} ms'
+
+
+class FaultTable:
+    """Rows of the suite's summary: one per injected fault."""
+
+    NOTE = ('Safe state: time from the fault (its first visible sample, or the kill or cut) '
+            'until the actuator torque on joint/true_state stays at zero (valves centred); '
+            '"-" where no safe state is expected.  Recovery: time from removing the fault '
+            '(or restarting) until the loop is back (fusion on both sensors, allocator on '
+            'both actuators, or tracking within its normal envelope for 0.5 s).  Data lost: '
+            'plant samples the probe missed on a reliable topic plus messages the nodes '
+            'dropped (dropped_messages), not counting the loss injected on purpose.')
+    COLUMNS = ('fault injected', 'survived', 'safe state reached (ms)', 'recovery (ms)',
+               'data lost', 'notes')
+
+    def __init__(self):
+        self.rows = []
+
+    def add(self, fault, survived, safe_ms=None, recovery_ms=None, data_lost=0, notes=''):
+        """Add one row; safe_ms None means no safe state is expected ('-')."""
+        self.rows.append((fault, 'yes' if survived else 'no', _cell(safe_ms),
+                          _cell(recovery_ms), str(data_lost), notes))
+
+    def markdown(self):
+        lines = ['| ' + ' | '.join(self.COLUMNS) + ' |',
+                 '|' + '---|' * len(self.COLUMNS)]
+        lines += ['| ' + ' | '.join(row) + ' |' for row in self.rows]
+        return '\n'.join(lines)
+
+
+def _cell(value):
+    if value is None:
+        return '-'
+    if isinstance(value, str):
+        return value
+    return f'{value:.0f}'
+
+
+TABLE = FaultTable()

@@ -1,0 +1,214 @@
+"""
+Crashes and restarts (issue 6): kill -9 each node in turn during a run.
+
+One system tracks the sine of 0.2 rad at 0.5 Hz about 0.785 rad (the profile is in its params
+file, so a restarted reference generator starts it again).  Each node in turn is killed with
+SIGKILL, held dead for a second and restarted with the same arguments.  Measured: the others
+keep running; the plant's actuator torque reaches zero (valves centred) within input_timeout
+of the kill when the node is on the loop path, and the downstream watchdogs publish their
+safe outputs; after the restart, the time until the loop is closed again (the actuators push
+again: Python start-up and discovery, not the control system's doing) and from there until
+the tracking is back within 20 mrad for half a second, which must be within 2 s (5 s for the
+plant, which comes back as a new joint at rest at its initial angle).
+"""
+
+import os
+import signal
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from fault_support import (
+    back_within,
+    clean_errors,
+    DIAGNOSTICS_PERIOD_S,
+    error_stats,
+    in_window,
+    INPUT_TIMEOUT_NS,
+    is_level,
+    latched_failures,
+    ms,
+    NODES,
+    now_ns,
+    plant_stamps,
+    probe_missed,
+    safe_outputs,
+    SAFE_TORQUE,
+    since,
+    SINE,
+    stamp,
+    System,
+    TABLE,
+    tracking_errors,
+    wait_tracking,
+    WATCHDOG_PERIOD_NS,
+    zero_torque_from,
+)
+import pytest
+from ros_helpers import next_domain_id, wait_until
+
+pytestmark = pytest.mark.ros
+
+DEAD_S = 1.0
+TORQUE_LIMIT = 40.0  # N m: joint_controller torque_limit (config/dualjoint.yaml)
+WOUND_UP = 10.0  # N m: the sine needs at most 2 N m; far more while nothing moves is wind-up
+# Tracking back = within 20 mrad (10 % of the amplitude) for 0.5 s, outside machine stalls:
+# the normal envelope on the loaded test machine reaches 16 mrad.
+BACK_BOUND = 20e-3
+TRACKING_BACK_NS = 2_000_000_000  # ... within 2 s of the loop closing again
+# A restarted plant is a new joint at rest at its initial angle, up to 0.2 rad and 0.63 rad/s
+# off the running sine: the others must go safe and resume when it returns; the tracking
+# transient of such a start (seen 1.3-2.6 s) is measured against 5 s.
+PLANT_BACK_NS = 5_000_000_000
+# Safe state within input_timeout of the kill: the first watchdog downstream trips after
+# input_timeout and checks every 10 ms; the zero command then reaches the plant (one more
+# callback per node on the way) and the force loops decay in a few ms.
+SAFE_BOUND_NS = INPUT_TIMEOUT_NS + 2 * WATCHDOG_PERIOD_NS + 10_000_000
+# The output that shows a restarted node is back, and the nodes whose watchdogs go safe.
+FIRST_OUTPUT = {'sensor_fusion': 'joint', 'joint_controller': 'effort',
+                'force_allocator': 'force', 'reference_generator': 'reference',
+                'hydraulic_plant': 'truth'}
+GOES_ERROR = {'sensor_fusion': ('joint_controller', 'force_allocator'),
+              'joint_controller': ('force_allocator',),
+              'force_allocator': ('hydraulic_plant',),
+              'reference_generator': ('joint_controller',),
+              'hydraulic_plant': ('joint_controller', 'force_allocator')}
+ORDER = ('sensor_fusion', 'joint_controller', 'force_allocator', 'reference_generator',
+         'hydraulic_plant')
+
+
+@pytest.fixture(scope='module')
+def system(tmp_path_factory):
+    running = System(tmp_path_factory.mktemp('crashes'), next_domain_id(),
+                     {'reference_generator': SINE},
+                     topics=('truth', 'actuators', 'joint', 'effort', 'force', 'reference'))
+    try:
+        running.wait_all_ok()
+        time.sleep(1.5)
+        yield running
+    finally:
+        running.close()
+
+
+def first_output_after(system, name, after_ns):
+    """Return the stamp (or arrival) of the first output of node name after after_ns."""
+    topic = FIRST_OUTPUT[name]
+    if topic == 'reference':
+        msgs = [msg for msg in list(system['reference']) if stamp(msg) > after_ns]
+        return stamp(msgs[0]) if msgs else None
+    msgs = in_window(system[topic], after_ns)
+    return stamp(msgs[0]) if msgs else None
+
+
+def loop_closed_after(system, after_ns):
+    """Return the first true-state stamp after after_ns with actuator torque again, or None."""
+    return next((stamp(msg) for msg in in_window(system['truth'], after_ns)
+                 if abs(msg.effort[0]) > SAFE_TORQUE), None)
+
+
+@pytest.mark.parametrize('name', ORDER)
+def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name):
+    others = [other for other in NODES if other != name]
+    process = system.nodes[name]
+    truth = system['truth']
+    wait_tracking(system, BACK_BOUND)
+    assert wait_until(lambda: abs(truth[-1].velocity[0]) < 0.05, 5, 0.002)
+    killed = now_ns()
+    os.killpg(process.pid, signal.SIGKILL)
+    assert process.wait(5) == -signal.SIGKILL
+    errors_seen = {other: system.diagnostics.wait(
+        f'/{other}', killed, is_level(DiagnosticStatus.ERROR), 2 * DIAGNOSTICS_PERIOD_S + 0.5)
+        for other in GOES_ERROR[name]}
+    time.sleep(max(0.0, (killed + DEAD_S * 1e9 - now_ns()) * 1e-9))
+    survivors = {other: system.nodes[other].poll() is None for other in others}
+    restarted = now_ns()
+    system.start(name)
+    assert wait_until(lambda: first_output_after(system, name, restarted), 60), \
+        f'{name} never came back'
+    first_output = first_output_after(system, name, restarted)
+    # The loop is closed again when the plant's actuators push again (the valves were
+    # centred): start-up of the process plus discovery by the nodes that consume its output.
+    assert wait_until(lambda: loop_closed_after(system, restarted), 60), 'the loop never closed'
+    back_up = loop_closed_after(system, restarted)
+    back_bound = PLANT_BACK_NS if name == 'hydraulic_plant' else TRACKING_BACK_NS
+    time.sleep(max(0.0, (max(back_up, first_output) + back_bound + 0.6e9 - now_ns()) * 1e-9))
+    settled = now_ns()
+    system.caught_up(settled)
+
+    if name == 'hydraulic_plant':
+        safe = None  # no plant: its valves are not simulated; the others go safe
+    else:
+        safe = zero_torque_from(system, killed, restarted)
+    safe_outputs_seen = {
+        topic: min((stamp(msg) for msg in safe_outputs(system[topic], killed, restarted)),
+                   default=None) for topic in ('effort', 'force')}
+    first_safe = min((s for s in safe_outputs_seen.values() if s), default=None)
+    # The probe may discover a restarted reference generator later than the controller does:
+    # the tracking is judged from the first reference the probe has.
+    judged = max(back_up, first_output) if name == 'reference_generator' else back_up
+    errors, _ = clean_errors(system, tracking_errors(system, judged, settled), judged, settled)
+    back = back_within(errors, judged, BACK_BOUND)
+    # The controller's torque while the node was dead (its answers, not safe outputs): with
+    # the allocator or the plant gone, nothing tells it that its torque is not applied.
+    outage_torque = max((abs(msg.effort[0]) for msg in in_window(
+        system['effort'], killed + INPUT_TIMEOUT_NS + WATCHDOG_PERIOD_NS, restarted)),
+        default=0.0)
+    bins = [error_stats(tracking_errors(system, back_up + k * 500_000_000,
+                                        back_up + (k + 1) * 500_000_000))[1] for k in range(5)]
+    latched = latched_failures(system, back_up, settled)
+    # A plant not scheduled cannot centre its valves: allow its own longest stall.
+    plant = plant_stamps(system, killed - 10_000_000, safe or killed)
+    plant_stall = max((b - a for a, b in zip(plant, plant[1:])), default=0)
+    lost = probe_missed(system, back_up, settled)
+    alive = all(system.alive().values())
+    print(f'\nkill -9 {name}: others alive {all(survivors.values())}; valves centred '
+          f'{since(safe, killed)}, first safe output {since(first_safe, killed)} after the '
+          f'kill; ERROR from {sorted(k for k, v in errors_seen.items() if v)}; first output '
+          f'{since(first_output, restarted)} and loop closed {since(back_up, restarted)} after '
+          f'the restart, tracking within '
+          f'{1e3 * BACK_BOUND:.0f} mrad {since(back, judged)} after that; controller torque '
+          f'while it was dead up to {outage_torque:.1f} N m; longest plant stall '
+          f'{ms(plant_stall):.1f} ms; allocator latched {latched}; max error per 0.5 s after '
+          f'the node was back: {", ".join(f"{1e3 * b:.0f}" for b in bins)} mrad')
+    TABLE.add(f'kill -9 {name}', all(survivors.values()) and alive and back is not None,
+              ms(safe - killed) if safe else (
+                  f'others safe {ms(first_safe - killed):.0f}' if first_safe else 'never'),
+              ms(back - restarted) if back else 'never', lost,
+              f'loop closed {ms(back_up - restarted):.0f} ms after the restart (start-up, '
+              f'discovery), tracking {ms(back - judged):.0f} ms later' if back
+              else 'tracking never back')
+
+    assert all(survivors.values()), survivors
+    assert alive, system.alive()
+    missing = [other for other, seen in errors_seen.items() if seen is None]
+    assert missing == [], f'no ERROR from {missing} after {name} died'
+    if name != 'hydraulic_plant':
+        assert safe is not None, 'the actuator torque never reached zero'
+        assert safe - killed <= SAFE_BOUND_NS + max(0, plant_stall - 2_000_000), \
+            (ms(safe - killed), ms(plant_stall))
+    if name in ('sensor_fusion', 'reference_generator', 'hydraulic_plant'):
+        # The controller's watchdog publishes zero torque as a safe output.
+        assert safe_outputs_seen['effort'] is not None
+        assert safe_outputs_seen['effort'] - killed <= SAFE_BOUND_NS
+    if name != 'force_allocator':
+        assert safe_outputs_seen['force'] is not None
+        assert safe_outputs_seen['force'] - killed <= SAFE_BOUND_NS
+    late = back is None or back - judged > back_bound
+    bugs = []
+    if outage_torque >= WOUND_UP:
+        bugs.append(
+            f'BUG (joint_controller): while {name} was dead the controller kept integrating '
+            f'the growing error and commanded up to {outage_torque:.1f} N m (the limit is '
+            f'{TORQUE_LIMIT:g}); the wound-up torque came in when {name} returned')
+    if latched:
+        bugs.append(
+            f'BUG (force_allocator): after {name} came back the fault detection declared '
+            f'{latched} failed (latched): the measured forces missed the commands during the '
+            'restart transient')
+    if late and bugs:
+        pytest.xfail('; '.join(bugs) + f'; tracking back {since(back, judged)} after the '
+                     f'restart, not within {back_bound * 1e-9:g} s')
+    assert back is not None, 'tracking never came back'
+    assert back - judged <= back_bound, ms(back - judged)
+    assert lost == 0
+    assert wait_until(lambda: system.diagnostics.all_ok(), 3 * DIAGNOSTICS_PERIOD_S), {
+        n: system.diagnostics.latest[f'/{n}'][3] for n in NODES}

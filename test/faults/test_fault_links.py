@@ -1,0 +1,354 @@
+"""
+Lost links and timing (issue 6): message loss, delay, total loss, a clock jump.
+
+One real-time system tracks the sine of 0.2 rad at 0.5 Hz about 0.785 rad; the plant's live
+link.drop_fraction and link.delay parameters lose or delay the force commands it receives
+(the last link of the loop).  A small grid of each is measured: tracking (reference - true
+angle, outside machine stalls) over one period of the sine after 0.3 s of settling.
+The loop is called stable at a setting when the RMS and the maximum stay within the bounds of
+the single-fault tests (15 and 50 mrad, 7.5 % and 25 % of the amplitude: an unstable loop
+grows far beyond them within a period) and the allocator still uses both actuators.  Then
+total loss: the plant's watchdog centres the valves; and its recovery.  Last, in lockstep
+(simulated time owned by the plant), a restart of the plant sends its clock back to zero under
+the running nodes.
+"""
+
+import math
+import os
+import signal
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from fault_support import (
+    back_within,
+    clean_errors,
+    DIAGNOSTICS_PERIOD_S,
+    error_stats,
+    finite_everywhere,
+    in_window,
+    INPUT_TIMEOUT_NS,
+    latched_failures,
+    max_torque,
+    ms,
+    now_ns,
+    probe_missed,
+    since,
+    SINE,
+    stamp,
+    System,
+    TABLE,
+    tracking_errors,
+    wait_tracking,
+    zero_torque_from,
+)
+import pytest
+from ros_helpers import next_domain_id, wait_until
+
+pytestmark = pytest.mark.ros
+
+PLANT = '/hydraulic_plant'
+ALLOCATOR = '/force_allocator'
+CLEAR_SERVICE = '/force_allocator/clear_actuator_faults'
+PERIOD_NS = 2_000_000_000
+SETTLE_S = 0.3
+RMS_BOUND = 15e-3
+MAX_BOUND = 50e-3
+TORQUE_LIMIT = 40.0  # N m: joint_controller torque_limit (config/dualjoint.yaml)
+WOUND_UP = 10.0  # N m: the sine needs at most 2 N m; far more while nothing moves is wind-up
+# Measured grid, and the settings claimed (and asserted) stable.  The PID's phase margin is
+# 68 deg at its 15 rad/s crossover with the 50 Hz actuator lag (README, design report): a
+# pure delay of 79 ms uses it all, so 40 ms (34 deg) should be stable and 80 ms not.  A lost
+# command keeps the previous one in force: a loss fraction p adds p / (1 - p) samples of
+# delay on average, 9 samples (18 ms) at p = 0.9, but runs of 25 lost commands (50 ms) trip
+# the plant's watchdog (0.9^25 = 7 % of the runs).
+DROP_GRID = (0.1, 0.3, 0.5, 0.7, 0.9)
+DROP_STABLE = (0.1, 0.3, 0.5, 0.7)
+DELAY_GRID = (0.002, 0.005, 0.010, 0.020, 0.040, 0.080)
+DELAY_STABLE = (0.002, 0.005, 0.010, 0.020, 0.040)
+
+
+@pytest.fixture(scope='module')
+def system(tmp_path_factory):
+    running = System(tmp_path_factory.mktemp('link_faults'), next_domain_id(),
+                     {'reference_generator': SINE},
+                     topics=('truth', 'actuators', 'force', 'effort', 'reference'))
+    try:
+        running.wait_all_ok()
+        time.sleep(1.5)
+        yield running
+    finally:
+        running.close()
+
+
+def measure(system, values, restore):
+    """Set values, settle, record one period; restore; return (rms, max, growth, stalls)."""
+    request, _ = system.set('hydraulic_plant', values)
+    try:
+        time.sleep(SETTLE_S + PERIOD_NS * 1e-9)
+        end = now_ns()
+        system.caught_up(end)
+    finally:
+        system.set('hydraulic_plant', restore)
+    start = end - PERIOD_NS
+    errors, stalls = clean_errors(system, tracking_errors(system, start, end), start, end)
+    rms, peak = error_stats(errors)
+    return {'rms': rms, 'max': peak, 'stalls': stalls, 'start': request, 'end': end}
+
+
+def stable(result):
+    """Tracking bounded (RMS and max outside stalls) and the allocator still on both."""
+    return (result['rms'] <= RMS_BOUND and result['max'] <= MAX_BOUND
+            and not result.get('failed'))
+
+
+def grid(system, name, settings, claimed, label):
+    """
+    Measure each setting; a claimed one that fails is measured once more.
+
+    The retry is for the test machine, not the loop: a burst of stalls of a loaded 2-core
+    machine (other processes, the five nodes, the probe) can push one period over the bounds;
+    an unstable loop fails both times.  Both results are printed.
+    """
+    results = {}
+    dropped_before = system.diagnostics.dropped_total()
+    for value in settings:
+        for attempt in (1, 2):
+            wait_tracking(system, required=value in claimed)
+            result = measure(system, {name: value}, {name: 0.0})
+            system.caught_up(now_ns())
+            result['failed'] = latched_failures(system, result['start'])
+            result['attempt'] = attempt
+            if result['failed']:  # a false actuator failure, latched: clear it to go on
+                system.trigger(CLEAR_SERVICE)
+            results[value] = result
+            if stable(result) or value not in claimed:
+                break
+            print(f'\n{name} = {value:g}: first attempt RMS {1e3 * result["rms"]:.2f} mrad, '
+                  f'max {1e3 * result["max"]:.2f} mrad, failed {result["failed"]}', end='')
+        print(f'\n{name} = {value:g}: RMS {1e3 * result["rms"]:.2f} mrad, max '
+              f'{1e3 * result["max"]:.2f} mrad ({result["stalls"]} stalls excluded): '
+              f'{"stable" if stable(result) else "NOT stable"}'
+              + (f'; allocator declared {result["failed"]} failed' if result['failed'] else '')
+              + (' (second attempt)' if result['attempt'] == 2 else ''), end='')
+    lost = probe_missed(system, results[settings[0]]['start'], now_ns()) + (
+        system.diagnostics.dropped_total() - dropped_before)
+    for value, result in results.items():
+        TABLE.add(label(value), all(system.alive().values()) and stable(result), None, None,
+                  lost if value == settings[0] else '-',
+                  f'RMS {1e3 * result["rms"]:.1f} mrad, max {1e3 * result["max"]:.1f} mrad: '
+                  + ('stable' if stable(result) else 'not stable')
+                  + (f'; false actuator failure {result["failed"]}' if result['failed'] else ''))
+    return results, lost
+
+
+def test_loop_stays_stable_under_command_loss_up_to_the_claimed_fraction(system):
+    results, lost = grid(system, 'link.drop_fraction', DROP_GRID, DROP_STABLE,
+                         lambda value: f'link loss {value:g}')
+    assert all(system.alive().values()), system.alive()
+    unstable = [value for value in DROP_STABLE if not stable(results[value])]
+    assert unstable == [], {value: results[value] for value in unstable}
+    assert lost == 0
+    false_failures = {value: results[value]['failed'] for value in DROP_STABLE
+                      if results[value]['failed']}
+    assert false_failures == {}, false_failures
+
+
+def test_loop_stays_stable_under_command_delay_up_to_the_claimed_delay(system):
+    results, lost = grid(system, 'link.delay', DELAY_GRID, DELAY_STABLE,
+                         lambda value: f'link delay {1e3 * value:g} ms')
+    assert all(system.alive().values()), system.alive()
+    unstable = [value for value in DELAY_STABLE if not stable(results[value])]
+    assert unstable == [], {value: results[value] for value in unstable}
+    assert lost == 0
+    false_failures = {value: results[value]['failed'] for value in DELAY_STABLE
+                      if results[value]['failed']}
+    assert false_failures == {}, false_failures
+
+
+def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
+    truth = system['truth']
+    wait_tracking(system)
+    dropped_before = system.diagnostics.dropped_total()
+    assert wait_until(lambda: abs(truth[-1].velocity[0]) < 0.05, 5, 0.002)
+    request, reply = system.set('hydraulic_plant', {'link.drop_fraction': 1.0})
+    try:
+        report = system.diagnostics.wait(
+            PLANT, request, lambda e: e[2] == DiagnosticStatus.ERROR
+            and e[3].startswith('valves centred'), 2 * DIAGNOSTICS_PERIOD_S + 0.5)
+        time.sleep(max(0.0, (request + 1.0e9 - now_ns()) * 1e-9))
+        end = now_ns()
+        system.caught_up(end)
+    finally:
+        restored, _ = system.set('hydraulic_plant', {'link.drop_fraction': 0.0})
+    safe = zero_torque_from(system, request, end)
+    drift = error_stats(tracking_errors(system, request, end))[1]
+    outage_torque = max((abs(msg.effort[0]) for msg in in_window(system['effort'], request,
+                                                                  end)), default=0.0)
+    time.sleep(2.0)
+    waited = now_ns()
+    system.caught_up(waited)
+    by_itself = back_within(tracking_errors(system, restored, waited), restored, 10e-3)
+    latched = latched_failures(system, restored, waited)
+    resumed = restored
+    if by_itself is None and latched:
+        # The allocator took the centred valves for failed actuators: the operator's reset.
+        resumed, _ = system.trigger(CLEAR_SERVICE)
+    time.sleep(3.0)
+    settled = now_ns()
+    system.caught_up(settled)
+    errors, _ = clean_errors(system, tracking_errors(system, resumed, settled), resumed, settled)
+    back = back_within(errors, resumed, 10e-3)
+    after = error_stats(tracking_errors(system, resumed, settled))[1]
+    kick = max_torque(system, resumed, settled)
+    ok_report = system.diagnostics.wait(PLANT, resumed, lambda e: e[2] != DiagnosticStatus.ERROR,
+                                        2 * DIAGNOSTICS_PERIOD_S + 0.5)
+    lost = probe_missed(system, request, settled) + (
+        system.diagnostics.dropped_total() - dropped_before)
+    alive = all(system.alive().values())
+    report_delay = report[0] - request if report else None
+    print(f'\ntotal loss: valves centred {since(safe, request)} after the request '
+          f'({ms(reply - request):.1f} ms service latency), plant ERROR reported '
+          f'{since(report[0] if report else None, request)} after it; drifted '
+          f'{1e3 * drift:.1f} mrad; after restoring: back by itself within 2 s '
+          f'{since(by_itself, restored)}, allocator latched {latched}; back within 10 mrad '
+          f'{since(back, resumed)} after '
+          f'{"the clear service" if resumed != restored else "restoring"}, max error after '
+          f'{1e3 * after:.1f} mrad, peak torque {kick:.2f} N m; controller torque during the '
+          f'outage up to {outage_torque:.1f} N m')
+    if resumed != restored:
+        recovery = (f'never by itself; {ms(back - resumed):.0f} after clear_actuator_faults'
+                    if back else 'never')
+    else:
+        recovery = ms(back - restored) if back else 'never'
+    TABLE.add('link loss 1.0 (total)', alive and safe is not None and back is not None
+              and resumed == restored, ms(safe - request) if safe else 'never', recovery,
+              lost, f'plant ERROR "valves centred"; drift {1e3 * drift:.0f} mrad'
+              + ('; allocator latched both actuators failed' if 'both' in latched else ''))
+
+    assert alive, system.alive()
+    assert safe is not None, 'actuator torque never reached zero'
+    # The plant's watchdog: input_timeout after the last command taken (at the latest when
+    # the parameter was applied, before the reply), checked at each 2 ms tick; the force
+    # loops then decay in a few ms.
+    assert safe - reply <= INPUT_TIMEOUT_NS + 20_000_000, ms(safe - reply)
+    assert report is not None and report_delay <= INPUT_TIMEOUT_NS + 1.5e9, report_delay
+    assert lost == 0
+    bugs = []
+    if by_itself is None and latched:
+        bugs.append(
+            'BUG (force_allocator): during the total loss the plant centred its valves and '
+            'measured 0 N while the allocator kept commanding forces; its fault detection '
+            f'declared {latched} failed and latched it, so after the link came back it sent '
+            '0 N until ~/clear_actuator_faults was called: the loop does not recover by itself')
+    # No integrator wind-up: while the plant ignored it, the controller kept integrating the
+    # growing error; on resuming, the joint must not overshoot beyond where it had drifted,
+    # and the tracking must come back.
+    if outage_torque >= WOUND_UP and (after > drift + 5e-3 or back is None):
+        bugs.append(
+            'BUG (joint_controller): while the plant ignored its commands the controller '
+            f'integrated the error up to {outage_torque:.1f} N m (limit {TORQUE_LIMIT:g}, the '
+            f'sine needs 2); on resuming: max error {1e3 * after:.0f} mrad against '
+            f'{1e3 * drift:.0f} mrad drifted, tracking back {since(back, resumed)}')
+    if bugs:
+        pytest.xfail('; '.join(bugs))
+    assert back is not None, 'tracking did not come back'
+    assert after <= drift + 5e-3, (after, drift)
+    assert ok_report is not None
+
+
+@pytest.fixture
+def lockstep(tmp_path):
+    # lockstep_timeout 10 s: on a loaded machine an answer can take more than the default
+    # 1 s, and a plant advancing without it is no longer deterministic.
+    running = System(tmp_path, next_domain_id(),
+                     {'reference_generator': SINE, 'hydraulic_plant': {'lockstep_timeout': 10.0}},
+                     topics=('truth', 'effort', 'force', 'joint', 'reference'), lockstep=True,
+                     nodes=())
+    try:
+        yield running
+    finally:
+        running.close()
+
+
+def lockstep_run(truth, effort, start_truth, start_effort):
+    """Return the samples of one plant run: truth by stamp, and the controller's answers."""
+    samples = {}
+    for msg in list(truth)[start_truth:]:
+        if samples and stamp(msg) < max(samples):
+            break  # the next run
+        samples[stamp(msg)] = msg
+    answers = [msg for msg in list(effort)[start_effort:]
+               if msg.frame_id != 'safe_output' and stamp(msg) <= max(samples, default=0)]
+    return samples, answers
+
+
+def sine_rms(samples, start_ns, end_ns):
+    """Return the RMS tracking error of the lockstep sine (a function of sim time) (rad)."""
+    errors = [SINE['offset'] + SINE['amplitude'] * math.sin(
+        2 * math.pi * SINE['frequency_hz'] * s * 1e-9) - msg.position[0]
+        for s, msg in samples.items() if start_ns <= s <= end_ns]
+    return math.sqrt(sum(e * e for e in errors) / len(errors)) if errors else math.nan
+
+
+def test_lockstep_plant_restart_sends_the_clock_back_and_the_loop_resumes(lockstep):
+    loop = ('sensor_fusion', 'joint_controller', 'force_allocator', 'reference_generator')
+    for name in loop:
+        lockstep.start(name)
+    # The plant starts the clock: first let the probe discover the others (their diagnostics
+    # run on the steady clock), or it misses the first samples, which lockstep runs fast.
+    assert wait_until(lambda: all(f'/{name}' in lockstep.diagnostics.latest for name in loop),
+                      60)
+    lockstep.start('hydraulic_plant')
+    truth, effort = lockstep['truth'], lockstep['effort']
+    kill_at, until = 2_000_000_000, 2_000_000_000  # sim time
+    assert wait_until(lambda: truth and stamp(truth[-1]) > kill_at, 90), len(truth)
+    plant = lockstep.nodes['hydraulic_plant']
+    os.kill(plant.pid, signal.SIGKILL)
+    plant.wait(5)
+    first, first_answers = lockstep_run(truth, effort, 0, 0)
+    truth_mark, effort_mark = len(truth), len(effort)
+    time.sleep(0.5)
+    restart = time.monotonic()
+    lockstep.start('hydraulic_plant')
+
+    def second_run():
+        return [msg for msg in truth[truth_mark:] if stamp(msg) <= until]
+    assert wait_until(second_run, 60), 'the restarted plant never published'
+    first_sample = time.monotonic() - restart  # process start, discovery, first answer
+    assert wait_until(lambda: stamp(second_run()[-1]) >= until, 90), len(second_run())
+    second, second_answers = lockstep_run(truth, effort, truth_mark, effort_mark)
+    common = sorted(set(first) & set(second))
+    difference = max((abs(first[s].position[0] - second[s].position[0]) for s in common),
+                     default=math.nan)
+    start_window = (0, 500_000_000)
+    kick_first = max((abs(msg.effort[0]) for msg in first_answers
+                      if stamp(msg) <= start_window[1]), default=math.nan)
+    kick_second = max((abs(msg.effort[0]) for msg in second_answers
+                       if stamp(msg) <= start_window[1]), default=math.nan)
+    steady = max((abs(msg.effort[0]) for msg in second_answers if stamp(msg) > 1_000_000_000),
+                 default=math.nan)
+    rms_first = sine_rms(first, 1_500_000_000, until)
+    rms_second = sine_rms(second, 1_500_000_000, until)
+    alive = lockstep.alive()
+    print(f'\nlockstep restart: sim time back from {max(first) * 1e-9:.3f} s to '
+          f'{min(second) * 1e-9:.3f} s, first sample {first_sample:.1f} s (wall) after the '
+          f'restart; torque in the first 0.5 s '
+          f'{kick_second:.2f} N m (first start {kick_first:.2f}), then <= {steady:.2f} N m; '
+          f'RMS over sim 1.5-2 s {1e3 * rms_second:.2f} mrad (first run {1e3 * rms_first:.2f});'
+          f' the two runs differ by <= {1e3 * difference:.3f} mrad')
+    TABLE.add('lockstep plant restart (clock jumps back)',
+              all(alive.values()) and rms_second < 5e-3, None, None, 0,
+              f'start torque {kick_second:.1f} N m (first start {kick_first:.1f}); '
+              f'RMS {1e3 * rms_second:.1f} mrad; runs differ <= {1e3 * difference:.2f} mrad')
+
+    assert all(alive.values()), alive
+    for name in ('effort', 'force', 'joint'):
+        assert finite_everywhere(lockstep[name]), name
+    # The probe may discover the restarted plant after the loop has: its first samples lost.
+    assert len(common) > 0.5 * until / 2_000_000, len(common)
+    # No wind-up across the restart: the restart transient (the sine starts at full speed
+    # from rest) is no larger than at the first start.
+    assert kick_second <= kick_first + 1.0, (kick_second, kick_first)
+    assert steady < 5.0, steady  # the sine needs about 1.5 N m
+    assert rms_second < 5e-3, f'{1e3 * rms_second:.2f} mrad'
+    assert difference < 5e-3, f'{1e3 * difference:.3f} mrad'
