@@ -29,11 +29,13 @@ from dualjoint_ros.core.metrics import percentile
 from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.core.plant import (
     ACTUATOR_FAULT_MODES,
+    ActuatorFault,
     Disturbance,
     DISTURBANCE_KINDS,
     JointPlant,
     PlantError,
     SENSOR_FAULT_MODES,
+    SensorFault,
 )
 from dualjoint_ros.core.signals import ActuatorReading, JointReading
 from dualjoint_ros.nodes.base import (
@@ -189,8 +191,16 @@ class HydraulicPlantNode(DualJointNode):
             self.create_timer(self.period, self.on_timer)
 
     def validate_configuration(self, params):
-        """Build a plant and disturbance from the parameters: the core names a bad value."""
+        """Build the plant, disturbance and faults the parameters describe (core names errors)."""
         _plant(params)
+        try:
+            for index in (1, 2):
+                SensorFault(params[f'fault.sensor_{index}.mode'],
+                            params[f'fault.sensor_{index}.magnitude'])
+                ActuatorFault(params[f'fault.actuator_{index}.mode'],
+                              params[f'fault.actuator_{index}.magnitude'])
+        except PlantError as error:
+            raise ParameterError(f'fault.*: {error}') from None
 
     def apply_parameters(self, changed):
         """Apply live changes to the running simulation, keeping its state."""

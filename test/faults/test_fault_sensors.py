@@ -409,11 +409,6 @@ def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
         name: system.diagnostics.latest[f'/{name}'][3] for name in NODES}
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'BUG (hydraulic_plant): validate_configuration does not check the fault parameters, so '
-    'fault.sensor_1.mode=lag with the default magnitude 0 is accepted and then raises '
-    'PlantError ("lag time constant must be > 0") in the post-set callback: the plant '
-    'process dies (ros2 param set /hydraulic_plant fault.sensor_1.mode lag does it)'))
 def test_plant_refuses_or_survives_a_lag_fault_with_no_time_constant(tmp_path):
     from rclpy.parameter import Parameter
 
