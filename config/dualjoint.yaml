@@ -49,6 +49,7 @@ joint_controller:
     hinf.omega_a: 15.0                 # rad/s
     acceleration_feedforward: true
     torque_limit: 40.0                 # N m
+    anti_windup.torque_tolerance: 2.0  # N m
     input_timeout: 0.05
 
 force_allocator:

@@ -124,11 +124,15 @@ def actuator_reading_to_msg(reading, stamp_ns, dropout=False, msg=None):
 
 
 def joint_reading_from_msg(msg):
-    """Read joint/state (or joint/true_state): gamma (rad), velocity (rad/s), torque (N m)."""
+    """
+    Read joint/state (or joint/true_state): gamma (rad), velocity (rad/s), torque (N m).
+
+    A message without effort reads torque NaN: not measured.
+    """
     order = _order(msg, _JOINT_NAMES)
     gamma, = _field(msg, 'position', order)
     gamma_dot, = _field(msg, 'velocity', order)
-    torque, = _field(msg, 'effort', order) if len(msg.effort) else (0.0,)
+    torque, = _field(msg, 'effort', order) if len(msg.effort) else (math.nan,)
     return JointReading(gamma, gamma_dot, torque)
 
 

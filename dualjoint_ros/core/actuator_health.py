@@ -8,42 +8,46 @@ force misses the expected one by more than ``absolute_n + relative * |expected|`
 or reaching only a fraction of its command all show this way.  Both missing on the same
 sample is taken for a common cause, not two failures (lost commands, the plant's watchdog
 centring the valves, a plant restart): the misses are forgotten and nothing is declared, so
-redundancy is trusted for one fault at a time.  A failed actuator stays failed
+redundancy is trusted for one fault at a time.  For ``settle_s`` after a (re)start of the
+force commands (``restart()``: the allocator leaving its safe state, or a gap of more than
+MAX_GAP_S between two measurements: a stalled or restarted loop) misses are not counted:
+the force loops then follow a large step from rest, which they do more slowly at large
+amplitude than the linear lag expects.  A failed actuator stays failed
 (latched) until ``clear()``: once the allocator stops using it, its command is zero and a
 collapsed actuator would look healthy again, so recovery is an operator's decision.
 """
 
 import math
 
-__all__ = ['ActuatorHealthMonitor', 'HealthError']
+from dualjoint_ros.core.validation import positive_number
+
+__all__ = ['ActuatorHealthMonitor', 'HealthError', 'MAX_GAP_S']
+
+MAX_GAP_S = 0.05  # s between two measurements: longer, and the commands restart
 
 
 class HealthError(ValueError):
     """A setting of the actuator health monitor is invalid."""
 
 
-def _positive(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-            math.isfinite(value) and value > 0):
-        raise HealthError(f'{name} must be a finite number > 0, got {value!r}')
-    return float(value)
-
-
 class ActuatorHealthMonitor:
     """Per-sample comparison of commanded and measured forces of the two actuators."""
 
-    __slots__ = ('absolute_n', 'relative', 'detect_samples', 'failed', 'reasons', '_bandwidth',
-                 '_expected', '_misses')
+    __slots__ = ('absolute_n', 'relative', 'detect_samples', 'failed', 'reasons', 'settle_s',
+                 '_bandwidth', '_expected', '_misses', '_settling')
 
-    def __init__(self, absolute_n=25.0, relative=0.3, detect_samples=25, bandwidth_hz=50.0):
-        """Validate the thresholds (N, fraction, samples, Hz) and start with both healthy."""
-        self.absolute_n = _positive('absolute_n', absolute_n)
-        self.relative = _positive('relative', relative)
+    def __init__(self, absolute_n=25.0, relative=0.3, detect_samples=25, bandwidth_hz=50.0,
+                 settle_s=0.2):
+        """Validate the thresholds (N, fraction, samples, Hz, s) and start with both healthy."""
+        self.absolute_n = positive_number('absolute_n', absolute_n, HealthError, ' N')
+        self.settle_s = positive_number('settle_s', settle_s, HealthError, ' s')
+        self.relative = positive_number('relative', relative, HealthError)
         if isinstance(detect_samples, bool) or not isinstance(detect_samples, int) or \
                 detect_samples < 1:
             raise HealthError(f'detect_samples must be an integer >= 1, got {detect_samples!r}')
         self.detect_samples = detect_samples
-        self._bandwidth = 2.0 * math.pi * _positive('bandwidth_hz', bandwidth_hz)
+        self._bandwidth = 2.0 * math.pi * positive_number(
+            'bandwidth_hz', bandwidth_hz, HealthError, ' Hz')
         self.clear()
 
     def clear(self):
@@ -51,7 +55,12 @@ class ActuatorHealthMonitor:
         self.failed = [False, False]
         self.reasons = ['', '']
         self._expected = [0.0, 0.0]
+        self.restart()
+
+    def restart(self):
+        """Start settling again: the commands restart (from the safe state); forget the misses."""
         self._misses = [0, 0]
+        self._settling = self.settle_s
 
     def update(self, commands, measured, dt):
         """
@@ -62,6 +71,9 @@ class ActuatorHealthMonitor:
         if not (dt > 0.0 and math.isfinite(dt)) or not all(
                 math.isfinite(v) for v in (*commands, *measured)):
             return self.failed
+        gap = dt > MAX_GAP_S
+        if gap:
+            self.restart()
         blend = 1.0 - math.exp(-self._bandwidth * dt)
         missing = []
         for index in (0, 1):
@@ -69,6 +81,10 @@ class ActuatorHealthMonitor:
             self._expected[index] = expected
             missing.append(abs(measured[index] - expected)
                            > self.absolute_n + self.relative * abs(expected))
+        if self._settling > 0.0:
+            if not gap:  # the settling starts at the end of a gap
+                self._settling -= dt
+            return self.failed
         if all(missing) and not any(self.failed):
             missing = [False, False]  # a common cause, not two actuator faults
         for index in (0, 1):

@@ -7,10 +7,13 @@ run (``config/lockstep.yaml``), in the same order and with the same timing:
 1. hydraulic_plant: ``JointPlant`` starts at rest at ``initial_angle`` and first advances one
    period with no command (its watchdog centres the valves until a command arrives), so the
    first sample the loop sees is stamped t_1 = period;
-2. sensor_fusion: ``SensorFaultMonitor.update`` turns the measured lengths of sample k into
-   gamma (eqs. 3-4), the velocity is the least-squares solution of eq. (5) from the measured
-   length rates (``fused_velocity``: the node's choice, with its single-sensor fallbacks);
-3. joint_controller: ``JointController.step`` with the reference sampled at t_k (the
+2. sensor_fusion: ``SensorFaultMonitor.update`` turns the measured lengths (and, for its
+   fault isolation, rates) of sample k into gamma (eqs. 3-4), the velocity is the
+   least-squares solution of eq. (5) from the measured length rates (``fused_velocity``:
+   the node's choice, with its single-sensor fallbacks);
+3. joint_controller: ``AppliedTorqueMonitor.update`` compares the torque J^T f of the
+   measured forces with the last torque command (the integral is held while it is not
+   applied), then ``JointController.step`` with the reference sampled at t_k (the
    reference generator's preview is exact at every stamp) and dt from the stamps (the
    nominal period for the first sample);
 4. force_allocator: ``ActuatorHealthMonitor.update`` compares the forces measured at t_k
@@ -38,6 +41,7 @@ import math
 from dualjoint_ros.core.actuator_health import ActuatorHealthMonitor
 from dualjoint_ros.core.allocation import allocate, allocate_with_failures
 from dualjoint_ros.core.control_law import (
+    AppliedTorqueMonitor,
     DEFAULT_OMEGA_A,
     DEFAULT_PD_POLE,
     DEFAULT_PID_POLE,
@@ -54,6 +58,7 @@ from dualjoint_ros.core.sensing import (
     SensorFaultMonitor,
     VELOCITY_METHODS,
 )
+from dualjoint_ros.core.validation import positive_number
 
 __all__ = [
     'FAILED_ACTUATOR_CHOICES',
@@ -77,16 +82,6 @@ _OWN_PLANT_SETTINGS = ('geometry', 'inertia', 'initial_angle', 'seed')
 
 class ClosedLoopError(ValueError):
     """A closed-loop simulation setting violates its constraint."""
-
-
-def _positive(name, value, unit):
-    """Return value as a float after checking it is a finite number > 0."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ClosedLoopError(f'{name} must be a number > 0{unit}, got {value!r}')
-    value = float(value)
-    if not (math.isfinite(value) and value > 0.0):
-        raise ClosedLoopError(f'{name} must be finite and > 0{unit}, got {value!r}')
-    return value
 
 
 @dataclass
@@ -184,7 +179,7 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
              geometry=None, seed=1, initial_angle=None, velocity_method=DEFAULT_VELOCITY_METHOD,
              velocity_cutoff_hz=DEFAULT_VELOCITY_CUTOFF_HZ, failed_actuator='none',
              fault_auto_detect=True, health_options=None, plant_options=None,
-             error_bound=DEFAULT_ERROR_BOUND):
+             error_bound=DEFAULT_ERROR_BOUND, anti_windup_tolerance=2.0):
     """
     Run the closed loop for ``duration`` s and return the ClosedLoopRun.
 
@@ -206,9 +201,9 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
     if not callable(sample_reference):
         raise ClosedLoopError(
             f'reference must have a sample(t) method, got {type(reference).__name__}')
-    duration = _positive('duration', duration, ' s')
-    period = _positive('period', period, ' s')
-    error_bound = _positive('error_bound', error_bound, ' rad')
+    duration = positive_number('duration', duration, ClosedLoopError, ' s')
+    period = positive_number('period', period, ClosedLoopError, ' s')
+    error_bound = positive_number('error_bound', error_bound, ClosedLoopError, ' rad')
     period_ns = int(round(period * 1e9))
     if period_ns < 1:
         raise ClosedLoopError(f'period must be >= 1e-9 s, got {period!r}')
@@ -231,6 +226,7 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
         controller_type=controller_type, inertia_estimate=inertia_estimate, pd_pole=pd_pole,
         pid_pole=pid_pole, omega_a=omega_a, acceleration_feedforward=acceleration_feedforward,
         torque_limit=torque_limit, sample_period=period)
+    applied = AppliedTorqueMonitor(anti_windup_tolerance)
     j_mid = geometry.jacobian(0.5 * geometry.psi)
     allocate(j_mid[0], j_mid[1], 0.5 * geometry.psi, 0.0, mode, force_limit, blend_weight,
              preload_force)  # validates the allocation settings, as force_allocator does
@@ -273,9 +269,10 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
                     run.actuator_failures.append(
                         (t, f'actuator_{index + 1}', health.reasons[index]))
         # sensor_fusion
-        result = update(sample.measured_rho_1, sample.measured_rho_2, geometry)
         fusion_dt = 0.0 if last_fusion_ns is None else (stamp - last_fusion_ns) * 1e-9
         last_fusion_ns = stamp
+        result = update(sample.measured_rho_1, sample.measured_rho_2, geometry,
+                        sample.measured_rho_1_dot, sample.measured_rho_2_dot, fusion_dt)
         gamma_m = result.gamma
         if gamma_m is None:  # no joint/state: the plant's watchdog centres the valves
             run.fusion_errors += 1
@@ -292,8 +289,11 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
             control_dt = period if last_control_ns is None else (
                 (stamp - last_control_ns) * 1e-9)
             last_control_ns = stamp
+            following = applied.update(
+                controller.last_output.torque,
+                j_1 * sample.measured_force_1 + j_2 * sample.measured_force_2, control_dt)
             output = step(gamma_des, gamma_dot_des, gamma_ddot_des, gamma_m, gamma_dot_m,
-                          control_dt)
+                          control_dt, not following)
             torque, torque_saturated = output.torque, output.saturated
             # force_allocator, on the effort command
             allocation, _ = allocate_with_failures(

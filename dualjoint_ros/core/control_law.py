@@ -10,7 +10,10 @@ functions of the same designs are in ``control_design``.
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.validation import positive_number
+
 __all__ = [
+    'AppliedTorqueMonitor',
     'CONTROLLER_TYPES',
     'ControlOutput',
     'ControllerConfigError',
@@ -66,12 +69,7 @@ class ControlOutput:
 
 def require_positive(name, value, unit=''):
     """Return value as float if it is a finite number > 0, else raise ControllerConfigError."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ControllerConfigError(f'{name} must be a number > 0{unit}, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value) or value <= 0.0:
-        raise ControllerConfigError(f'{name} must be finite and > 0{unit}, got {value!r}')
-    return value
+    return positive_number(name, value, ControllerConfigError, unit)
 
 
 def _controller_type(value):
@@ -309,12 +307,15 @@ class JointController:
 
     # -- per-sample law -----------------------------------------------------------------------
 
-    def step(self, gamma_des, gamma_dot_des, gamma_ddot_des, gamma, gamma_dot, dt):
+    def step(self, gamma_des, gamma_dot_des, gamma_ddot_des, gamma, gamma_dot, dt,
+             hold_integral=False):
         """
         Return the saturated joint torque for one sample (eq. 17 or eq. 22).
 
-        dt == 0, dt < 0 or any non-finite input returns the last output and leaves the state
-        untouched, so the controller never emits NaN.
+        hold_integral freezes the PID integral for this sample (anti-windup while the torque
+        is not applied, see AppliedTorqueMonitor).  dt == 0, dt < 0 or any non-finite input
+        returns the last output and leaves the state untouched, so the controller never emits
+        NaN.
         """
         if not (math.isfinite(dt) and math.isfinite(gamma_des) and math.isfinite(gamma_dot_des)
                 and math.isfinite(gamma_ddot_des) and math.isfinite(gamma)
@@ -339,7 +340,7 @@ class JointController:
         else:
             torque = self._feedback_pd(self._pd_kp, self._pd_kd, error, error_dot, acceleration)
         saturated = abs(torque) > limit
-        if kind == 'pid' and not (saturated and error * torque > 0.0):
+        if kind == 'pid' and not hold_integral and not (saturated and error * torque > 0.0):
             integral = _clamp(integral + self._inertia * self._pid_ki * error * dt, limit)
         if not (math.isfinite(torque) and math.isfinite(integral) and math.isfinite(lead_w)
                 and math.isfinite(error) and math.isfinite(error_dot)):
@@ -352,6 +353,60 @@ class JointController:
         self._last_acceleration = acceleration
         self._last_output = ControlOutput(_clamp(torque, limit), error, saturated)
         return self._last_output
+
+
+class AppliedTorqueMonitor:
+    """
+    Tell whether the joint torque measured in joint/state follows the commanded torque.
+
+    Anti-windup beyond the controller's own saturation: when the allocator's force limits,
+    a dead allocator or a plant with centred valves keep the torque from being applied, the
+    PID integral must not grow with the error that follows.  The expected torque is the
+    command passed through a first-order lag at ``bandwidth_hz`` (the force loops, 50-100 Hz in
+    the paper); the torque is not followed once the measurement misses it by more than
+    ``tolerance`` + ``relative`` |expected| (N m) for ``hold_time`` s of consecutive samples.
+    Defaults **[estimate]**: 2 N m + 30 % for 20 ms (ten samples at 500 Hz), above the 0.5 N
+    force noise (about 0.02 N m of torque) and the 2-3 ms lag of the force loops in a step.
+    """
+
+    __slots__ = ('tolerance', 'relative', 'hold_time', '_bandwidth', '_expected',
+                 '_missing_for')
+
+    def __init__(self, tolerance=2.0, relative=0.3, hold_time=0.02, bandwidth_hz=50.0):
+        """Validate the settings (N m, fraction, s, Hz); start as following."""
+        self.tolerance = require_positive('anti_windup.torque_tolerance', tolerance, ' N m')
+        self.relative = require_positive('relative tolerance', relative)
+        self.hold_time = require_positive('hold_time', hold_time, ' s')
+        self._bandwidth = 2.0 * math.pi * require_positive('bandwidth_hz', bandwidth_hz, ' Hz')
+        self.reset()
+
+    def reset(self):
+        """Forget the history: expected torque zero, following."""
+        self._expected = 0.0
+        self._missing_for = 0.0
+
+    @property
+    def following(self):
+        """Return True unless the measured torque has missed the expected one for hold_time."""
+        return self._missing_for < self.hold_time
+
+    def update(self, commanded, measured, dt):
+        """
+        Take the torque commanded over the last dt s and the torque measured at its end.
+
+        Returns ``following``.  dt <= 0 or a non-finite input changes nothing.
+        """
+        if not (dt > 0.0 and math.isfinite(dt) and math.isfinite(commanded)
+                and math.isfinite(measured)):
+            return self.following
+        expected = self._expected
+        expected += (1.0 - math.exp(-self._bandwidth * dt)) * (commanded - expected)
+        self._expected = expected
+        if abs(measured - expected) > self.tolerance + self.relative * abs(expected):
+            self._missing_for += dt
+        else:
+            self._missing_for = 0.0
+        return self.following
 
 
 def _clamp(value, limit):

@@ -19,6 +19,8 @@ design and test helper, not a per-sample path.
 
 import math
 
+from dualjoint_ros.core.validation import at_least, finite_number, positive_number
+
 __all__ = [
     'FORCE_MODELS',
     'HydraulicsError',
@@ -38,24 +40,6 @@ class HydraulicsError(ValueError):
     """A force-loop parameter or input violates its constraint."""
 
 
-def _number(name, value):
-    """Return value as a float after checking it is a finite real number."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise HydraulicsError(f'{name} must be a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise HydraulicsError(f'{name} must be finite, got {value!r}')
-    return value
-
-
-def _positive(name, value):
-    """Return value as a float after checking it is finite and > 0."""
-    value = _number(name, value)
-    if value <= 0.0:
-        raise HydraulicsError(f'{name} must be > 0, got {value!r}')
-    return value
-
-
 def _count(name, value, minimum):
     """Check that value is an integer >= minimum."""
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
@@ -64,11 +48,9 @@ def _count(name, value, minimum):
 
 def _check_step_inputs(force_command, piston_velocity, dt):
     """Validate the arguments of a step() call and return them as floats."""
-    force_command = _number('force_command', force_command)
-    piston_velocity = _number('piston_velocity', piston_velocity)
-    dt = _number('dt', dt)
-    if dt < 0.0:
-        raise HydraulicsError(f'dt must be >= 0 s, got {dt!r}')
+    force_command = finite_number('force_command', force_command, HydraulicsError)
+    piston_velocity = finite_number('piston_velocity', piston_velocity, HydraulicsError)
+    dt = at_least('dt', dt, 0.0, HydraulicsError, ' s')
     return force_command, piston_velocity, dt
 
 
@@ -114,19 +96,19 @@ class ValveChamberForceLoop:
                  spool_bandwidth_hz=250.0, force_limit=510.0, max_substep=5.0e-5,
                  velocity_compensation=1.0):
         """Validate the parameters (SI units) and start from rest: x_v = 0, P_L = 0."""
-        self.bulk_modulus = _positive('bulk_modulus', bulk_modulus)
-        self.total_volume = _positive('total_volume', total_volume)
-        self.piston_area = _positive('piston_area', piston_area)
-        self.supply_pressure = _positive('supply_pressure', supply_pressure)
-        self.max_flow = _positive('max_flow', max_flow)
-        self.force_gain = _positive('force_gain', force_gain)
-        self.leakage = _number('leakage', leakage)
-        if self.leakage < 0.0:
-            raise HydraulicsError(f'leakage must be >= 0 m^3/(s Pa), got {leakage!r}')
-        self.spool_bandwidth_hz = _positive('spool_bandwidth_hz', spool_bandwidth_hz)
-        self.force_limit = _positive('force_limit', force_limit)
-        self.max_substep = _positive('max_substep', max_substep)
-        self.velocity_compensation = _number('velocity_compensation', velocity_compensation)
+        self.bulk_modulus = positive_number('bulk_modulus', bulk_modulus, HydraulicsError)
+        self.total_volume = positive_number('total_volume', total_volume, HydraulicsError)
+        self.piston_area = positive_number('piston_area', piston_area, HydraulicsError)
+        self.supply_pressure = positive_number('supply_pressure', supply_pressure, HydraulicsError)
+        self.max_flow = positive_number('max_flow', max_flow, HydraulicsError)
+        self.force_gain = positive_number('force_gain', force_gain, HydraulicsError)
+        self.leakage = at_least('leakage', leakage, 0.0, HydraulicsError, ' m^3/(s Pa)')
+        self.spool_bandwidth_hz = positive_number(
+            'spool_bandwidth_hz', spool_bandwidth_hz, HydraulicsError)
+        self.force_limit = positive_number('force_limit', force_limit, HydraulicsError)
+        self.max_substep = positive_number('max_substep', max_substep, HydraulicsError)
+        self.velocity_compensation = finite_number(
+            'velocity_compensation', velocity_compensation, HydraulicsError)
         self.spool_time_constant = 1.0 / (2.0 * math.pi * self.spool_bandwidth_hz)
         if self.max_substep > self.spool_time_constant:
             raise HydraulicsError(
@@ -161,7 +143,7 @@ class ValveChamberForceLoop:
 
     def max_force_rate(self, force=0.0):
         """Return the blocked-piston force-rate limit (4 beta_e A / V_t) Q_max sqrt(1-|F|/F_s)."""
-        force = _number('force', force)
+        force = finite_number('force', force, HydraulicsError)
         ratio = max(1.0 - abs(force) / self.stall_force, 0.0)
         return self._capacitance_gain * self.piston_area * self.max_flow * math.sqrt(ratio)
 
@@ -240,10 +222,10 @@ class RateLimitedForceLoop:
     def __init__(self, bandwidth_hz=100.0, rate_limit=9.3e4, force_limit=510.0,
                  max_substep=1.0e-4):
         """Validate the parameters (Hz, N/s, N, s) and start at zero force."""
-        self.bandwidth_hz = _positive('bandwidth_hz', bandwidth_hz)
-        self.rate_limit = _positive('rate_limit', rate_limit)
-        self.force_limit = _positive('force_limit', force_limit)
-        self.max_substep = _positive('max_substep', max_substep)
+        self.bandwidth_hz = positive_number('bandwidth_hz', bandwidth_hz, HydraulicsError)
+        self.rate_limit = positive_number('rate_limit', rate_limit, HydraulicsError)
+        self.force_limit = positive_number('force_limit', force_limit, HydraulicsError)
+        self.max_substep = positive_number('max_substep', max_substep, HydraulicsError)
         self.time_constant = 1.0 / (2.0 * math.pi * self.bandwidth_hz)
         self._lagged = 0.0
         self._force = 0.0
@@ -317,9 +299,9 @@ def measure_gain(loop_factory, amplitude, frequency_hz, dt=1.0e-4, settle_period
     """
     import numpy as np  # design helper only: the per-sample models stay numpy-free
 
-    amplitude = _positive('amplitude', amplitude)
-    frequency_hz = _positive('frequency_hz', frequency_hz)
-    dt = _positive('dt', dt)
+    amplitude = positive_number('amplitude', amplitude, HydraulicsError)
+    frequency_hz = positive_number('frequency_hz', frequency_hz, HydraulicsError)
+    dt = positive_number('dt', dt, HydraulicsError)
     _count('settle_periods', settle_periods, 0)
     _count('measure_periods', measure_periods, 1)
     period = 1.0 / frequency_hz
@@ -351,10 +333,10 @@ def measure_bandwidth(loop_factory, amplitude, dt=1.0e-4, f_min=10.0, f_max=400.
     ``tol_hz``.  Raises HydraulicsError if the gain is already below 1/sqrt(2) at f_min or
     never falls below it up to f_max.
     """
-    f_min = _positive('f_min', f_min)
-    f_max = _positive('f_max', f_max)
-    ratio = _positive('ratio', ratio)
-    tol_hz = _positive('tol_hz', tol_hz)
+    f_min = positive_number('f_min', f_min, HydraulicsError)
+    f_max = positive_number('f_max', f_max, HydraulicsError)
+    ratio = positive_number('ratio', ratio, HydraulicsError)
+    tol_hz = positive_number('tol_hz', tol_hz, HydraulicsError)
     if f_max <= f_min:
         raise HydraulicsError(f'f_max must be > f_min = {f_min!r}, got {f_max!r}')
     if ratio <= 1.0:

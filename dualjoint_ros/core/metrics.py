@@ -3,12 +3,14 @@ Tracking metrics and small statistics of a run: pure functions over plain lists,
 
 Shared by the nodes' diagnostics (latency percentiles), the in-process closed-loop simulation
 (``closed_loop``), the design report and the monitor of a running system, so that every one of
-them computes the RMS error, settling time and saturation time the same way.
+them computes the RMS error, settling time and saturation time the same way.  ``LoopTiming``
+is the deadline, latency and jitter accounting of the plant and of the benchmark's relay ring.
 """
 
 import math
 
 __all__ = [
+    'LoopTiming',
     'MetricsError',
     'SATURATION_FRACTION',
     'percentile',
@@ -84,3 +86,61 @@ def tracking_summary(times, errors, forces_1=(), forces_2=(), force_limit=math.i
         'saturation_time_s': saturated * period,
         'samples': len(errors),
     }
+
+
+class LoopTiming:
+    """
+    Deadline, latency and timer-jitter accounting of a sampling node, in diagnostic windows.
+
+    A sample is a hit when the answer carrying its stamp arrives before the next sample is
+    sent (``hit(latency_s)``), else a miss (``miss()``, when the next sample goes out
+    unanswered).  An answer arriving after that (``late(latency_s)``) stays a miss, but its
+    latency counts in the percentiles.  ``tick(jitter_s)`` takes |actual - nominal period| of
+    one timer tick.  Latency is answer arrival - the time the sample was sent.
+    """
+
+    __slots__ = ('hits', 'misses', 'latencies', 'jitters')
+
+    def __init__(self):
+        """Start an empty window."""
+        self.hits = 0
+        self.misses = 0
+        self.latencies = []
+        self.jitters = []
+
+    def hit(self, latency_s):
+        """Count an answer in time, latency_s after its sample was sent."""
+        self.hits += 1
+        self.latencies.append(latency_s)
+
+    def miss(self):
+        """Count a sample the next one replaced (or that timed out) unanswered."""
+        self.misses += 1
+
+    def late(self, latency_s):
+        """Record the latency of an answer to a sample already counted a miss."""
+        self.latencies.append(latency_s)
+
+    def tick(self, jitter_s):
+        """Record the jitter of one timer tick (s)."""
+        self.jitters.append(jitter_s)
+
+    def window(self):
+        """
+        Return the diagnostic values of the window so far and start a new one.
+
+        Keys: deadline_hit_rate (hits / samples counted, 0 for none), deadline_misses, and,
+        where there was data, latency_p50_ms, latency_p99_ms, latency_max_ms and the same
+        three of jitter (ms).
+        """
+        total = self.hits + self.misses
+        values = {'deadline_hit_rate': self.hits / total if total else 0.0,
+                  'deadline_misses': self.misses}
+        for name, data in (('latency', self.latencies), ('jitter', self.jitters)):
+            if data:
+                values.update({f'{name}_p50_ms': 1e3 * percentile(data, 50),
+                               f'{name}_p99_ms': 1e3 * percentile(data, 99),
+                               f'{name}_max_ms': 1e3 * max(data)})
+        self.hits = self.misses = 0
+        self.latencies, self.jitters = [], []
+        return values

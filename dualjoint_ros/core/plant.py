@@ -16,6 +16,7 @@ import random
 
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.hydraulics import FORCE_MODELS, make_force_loop
+from dualjoint_ros.core.validation import at_least, finite_number, positive_number
 
 __all__ = [
     'ACTUATOR_FAULT_MODES',
@@ -44,24 +45,6 @@ class PlantError(ValueError):
     """A plant parameter, input or fault setting violates its constraint."""
 
 
-def _number(name, value):
-    """Return value as a float after checking it is a finite real number."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise PlantError(f'{name} must be a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise PlantError(f'{name} must be finite, got {value!r}')
-    return value
-
-
-def _at_least(name, value, bound, strict):
-    """Return value as a float after checking value > bound (strict) or value >= bound."""
-    value = _number(name, value)
-    if value < bound or (strict and value == bound):
-        raise PlantError(f'{name} must be {">" if strict else ">="} {bound}, got {value!r}')
-    return value
-
-
 @dataclass(frozen=True, slots=True)
 class Disturbance:
     """
@@ -84,9 +67,10 @@ class Disturbance:
         if self.kind not in DISTURBANCE_KINDS:
             raise PlantError(
                 f'disturbance.kind must be one of {DISTURBANCE_KINDS}, got {self.kind!r}')
-        _number('disturbance.magnitude', self.magnitude)
-        _at_least('disturbance.start_time', self.start_time, 0.0, False)
-        _at_least('disturbance.frequency_hz', self.frequency_hz, 0.0, self.kind == 'sine')
+        finite_number('disturbance.magnitude', self.magnitude, PlantError)
+        at_least('disturbance.start_time', self.start_time, 0.0, PlantError)
+        at_least('disturbance.frequency_hz', self.frequency_hz, 0.0, PlantError,
+                 strict=self.kind == 'sine')
 
     def torque(self, time):
         """Return the disturbance torque (N m) at time s."""
@@ -122,12 +106,12 @@ class SensorFault:
             raise PlantError(
                 f'sensor fault mode must be one of {SENSOR_FAULT_MODES}, got {self.mode!r}')
         if self.mode == 'noise':
-            _at_least('sensor fault magnitude (noise std)', self.magnitude, 0.0, False)
+            at_least('sensor fault magnitude (noise std)', self.magnitude, 0.0, PlantError)
         elif self.mode == 'lag':
-            _at_least('sensor fault magnitude (lag time constant, s)', self.magnitude, 0.0,
-                      True)
+            positive_number('sensor fault magnitude (lag time constant, s)', self.magnitude,
+                            PlantError)
         else:
-            _number('sensor fault magnitude', self.magnitude)
+            finite_number('sensor fault magnitude', self.magnitude, PlantError)
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,7 +133,7 @@ class ActuatorFault:
             raise PlantError(
                 f'actuator fault mode must be one of {ACTUATOR_FAULT_MODES}, '
                 f'got {self.mode!r}')
-        magnitude = _number('actuator fault magnitude', self.magnitude)
+        magnitude = finite_number('actuator fault magnitude', self.magnitude, PlantError)
         if self.mode == 'fraction' and not 0.0 <= magnitude <= 1.0:
             raise PlantError(
                 f'actuator fault magnitude (fraction) must lie in [0, 1], got {magnitude!r}')
@@ -222,10 +206,10 @@ class JointPlant:
         if not isinstance(geometry, Geometry):
             raise PlantError(f'geometry must be a Geometry, got {geometry!r}')
         self.geometry = geometry
-        self.inertia = _at_least('inertia', inertia, 0.0, True)
-        self.viscous_friction = _at_least('viscous_friction', viscous_friction, 0.0, False)
-        self.coulomb_friction = _at_least('coulomb_friction', coulomb_friction, 0.0, False)
-        self.coulomb_velocity = _at_least('coulomb_velocity', coulomb_velocity, 0.0, True)
+        self.inertia = positive_number('inertia', inertia, PlantError)
+        self.viscous_friction = at_least('viscous_friction', viscous_friction, 0.0, PlantError)
+        self.coulomb_friction = at_least('coulomb_friction', coulomb_friction, 0.0, PlantError)
+        self.coulomb_velocity = positive_number('coulomb_velocity', coulomb_velocity, PlantError)
         if end_stops is None:
             end_stops = (-math.radians(10.0), geometry.psi + math.radians(10.0))
         try:
@@ -233,14 +217,14 @@ class JointPlant:
         except (TypeError, ValueError):
             raise PlantError(
                 f'end_stops must be a pair (lower, upper) in rad, got {end_stops!r}') from None
-        lower = _number('end_stops lower', lower)
-        upper = _number('end_stops upper', upper)
+        lower = finite_number('end_stops lower', lower, PlantError)
+        upper = finite_number('end_stops upper', upper, PlantError)
         if not lower < upper:
             raise PlantError(f'end_stops must satisfy lower < upper, got {end_stops!r}')
         self.end_stops = (lower, upper)
-        self.stop_stiffness = _at_least('stop_stiffness', stop_stiffness, 0.0, True)
-        self.stop_damping = _at_least('stop_damping', stop_damping, 0.0, False)
-        self.max_substep = _at_least('max_substep', max_substep, 0.0, True)
+        self.stop_stiffness = positive_number('stop_stiffness', stop_stiffness, PlantError)
+        self.stop_damping = at_least('stop_damping', stop_damping, 0.0, PlantError)
+        self.max_substep = positive_number('max_substep', max_substep, PlantError)
         stable = min(_MAX_SUBSTEP_LIMIT,
                      0.5 * math.sqrt(self.inertia / self.stop_stiffness),
                      0.5 * self.inertia / max(self.stop_damping, 1e-300),
@@ -250,12 +234,12 @@ class JointPlant:
             raise PlantError(
                 f'max_substep must be <= {stable:.3g} s for a stable integration of the '
                 f'end stops and friction, got {max_substep!r}')
-        self.length_noise_std = _at_least('length_noise_std', length_noise_std, 0.0, False)
-        self.length_quantization = _at_least(
-            'length_quantization', length_quantization, 0.0, False)
-        self.velocity_noise_std = _at_least(
-            'velocity_noise_std', velocity_noise_std, 0.0, False)
-        self.force_noise_std = _at_least('force_noise_std', force_noise_std, 0.0, False)
+        self.length_noise_std = at_least('length_noise_std', length_noise_std, 0.0, PlantError)
+        self.length_quantization = at_least(
+            'length_quantization', length_quantization, 0.0, PlantError)
+        self.velocity_noise_std = at_least(
+            'velocity_noise_std', velocity_noise_std, 0.0, PlantError)
+        self.force_noise_std = at_least('force_noise_std', force_noise_std, 0.0, PlantError)
         if force_loop_factory is None:
             if force_model not in FORCE_MODELS:
                 raise PlantError(
@@ -378,7 +362,7 @@ class JointPlant:
         if initial_angle is None:
             initial_angle = self.initial_angle
         gamma = self._check_angle('initial_angle', initial_angle)
-        gamma_dot = _number('initial_velocity', initial_velocity)
+        gamma_dot = finite_number('initial_velocity', initial_velocity, PlantError)
         if seed is not None:
             if isinstance(seed, bool) or not isinstance(seed, int):
                 raise PlantError(f'seed must be an int or None, got {seed!r}')
@@ -408,9 +392,9 @@ class JointPlant:
 
         The period is split into ceil(period / max_substep) equal substeps.
         """
-        command_1 = _number('force_command_1', force_command_1)
-        command_2 = _number('force_command_2', force_command_2)
-        period = _at_least('period', period, 0.0, True)
+        command_1 = finite_number('force_command_1', force_command_1, PlantError)
+        command_2 = finite_number('force_command_2', force_command_2, PlantError)
+        period = positive_number('period', period, PlantError)
         count = max(int(math.ceil(period / self.max_substep - 1e-9)), 1)
         h = period / count
 
@@ -480,7 +464,7 @@ class JointPlant:
 
     def _check_angle(self, name, angle):
         """Return a finite angle inside the end stops or raise PlantError."""
-        angle = _number(name, angle)
+        angle = finite_number(name, angle, PlantError)
         lower, upper = self.end_stops
         if not lower <= angle <= upper:
             raise PlantError(

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import math
 
 from dualjoint_ros.core.geometry import Geometry
+from dualjoint_ros.core.validation import at_least, positive_number
 
 __all__ = [
     'AngleEstimate',
@@ -219,11 +220,8 @@ class FilteredDifference:
     __slots__ = ('_omega', '_previous', '_velocity')
 
     def __init__(self, cutoff_hz=DEFAULT_VELOCITY_CUTOFF_HZ):
-        if isinstance(cutoff_hz, bool) or not isinstance(cutoff_hz, (int, float)):
-            raise SensingError(f'cutoff_hz must be a number in Hz, got {cutoff_hz!r}')
-        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0.0):
-            raise SensingError(f'cutoff_hz must be finite and > 0 Hz, got {cutoff_hz!r}')
-        self._omega = 2.0 * math.pi * float(cutoff_hz)
+        self._omega = 2.0 * math.pi * positive_number('cutoff_hz', cutoff_hz, SensingError,
+                                                      ' Hz')
         self._previous = None
         self._velocity = 0.0
 
@@ -265,6 +263,16 @@ def _to_float(value):
         return math.nan
 
 
+RATE_TRACK_TAU = 0.5
+"""s: the rate-integrated track of each length is pulled back to it this slowly [estimate]."""
+
+RATE_TRACK_MAX_DT = 0.1
+"""s: after a longer gap between samples the tracks restart from the lengths."""
+
+RATE_EVIDENCE_RATIO = 3.0
+"""The faulty sensor's rate residual must be this many times the other's [estimate]."""
+
+
 class SensorFaultMonitor:
     """
     Per-sample fault detection and fallback for the two length sensors.
@@ -285,7 +293,16 @@ class SensorFaultMonitor:
       then 4e-3 rad, a fifth of the default threshold) are not compared: the counters
       restart.  This blind band is about 2.3 deg either side of each dead centre; the rule
       uses the other, well-conditioned actuator there.
-    * Which one: the prediction is a constant-velocity extrapolation, per sample (the monitor
+    * Which one, first from each sensor's own consistency: every length is compared with the
+      integral of its actuator's rate reading (an independent sensor in this plant), pulled
+      back to the length with time constant RATE_TRACK_TAU.  The residual |rho_i - x_i|,
+      in rad through |j_i|, is the part of a length error faster than that: a bias steps it,
+      a stuck reading grows it with the speed, a lag with speed times lag, noise with the
+      noise, while a healthy sensor stays within about 1 mrad.  If one sensor's largest
+      residual over the disagreeing samples is at least threshold / 2 and RATE_EVIDENCE_RATIO
+      times the other's, that sensor is faulty.  (Without rates, or without a clear verdict,
+      the rules below decide.)
+    * Otherwise the prediction is a constant-velocity extrapolation, per sample (the monitor
       assumes a fixed sample period), of the fused angle just before the disagreement began:
       gamma_pred = gamma_0 + n * increment_0, with the increment smoothed by an exponential
       average (factor 0.2).  The sensor whose estimate is further from it is faulty; both
@@ -300,33 +317,32 @@ class SensorFaultMonitor:
       Leaving ERROR needs both readings usable and agreeing within threshold / 2 for
       ``recover_samples`` samples.
 
-    Limits: a slow drift of the selected sensor moves the fused history with it and may be
-    blamed on the healthy sensor; while one sensor is faulty only range/finiteness faults of
-    the remaining one can be detected (there is no redundancy left), and its angle is noisy
-    near its own dead centre.  update() never raises.
+    Limits: a drift of the selected sensor slower than RATE_TRACK_TAU (or with no rate
+    readings) moves the fused history with it and may be blamed on the healthy sensor; while
+    one sensor is faulty only range/finiteness faults of the remaining one can be detected
+    (there is no redundancy left), and its angle is noisy near its own dead centre. update()
+    never raises.
     """
 
     __slots__ = ('_detect', '_fault_reason', '_frozen', '_gamma_prev', '_have_inc', '_inc',
-                 '_last_raw', '_min_sensitivity', '_mode', '_recover', '_recover_samples',
-                 '_ref_age', '_ref_gamma', '_ref_inc', '_suspect', '_threshold')
+                 '_last_raw', '_min_sensitivity', '_mode', '_rate_prev', '_recover',
+                 '_recover_samples', '_ref_age', '_ref_gamma', '_ref_inc', '_residual',
+                 '_suspect', '_threshold', '_track', '_window_residual')
 
     _BOTH, _ONLY_1, _ONLY_2, _ERROR = 0, 1, 2, 3
 
     def __init__(self, disagreement_threshold=0.02, detect_samples=5, recover_samples=50,
                  min_sensitivity=2.5e-3):
-        for name, value in (('disagreement_threshold', disagreement_threshold),
-                            ('min_sensitivity', min_sensitivity)):
-            if (isinstance(value, bool) or not isinstance(value, (int, float))
-                    or not math.isfinite(value) or value < 0.0
-                    or (value == 0.0 and name == 'disagreement_threshold')):
-                bound = '> 0 rad' if name == 'disagreement_threshold' else '>= 0 m/rad'
-                raise SensingError(f'{name} must be a finite number {bound}, got {value!r}')
+        threshold = positive_number('disagreement_threshold', disagreement_threshold,
+                                    SensingError, ' rad')
+        min_sensitivity = at_least('min_sensitivity', min_sensitivity, 0.0, SensingError,
+                                   ' m/rad')
         for name, value in (('detect_samples', detect_samples),
                             ('recover_samples', recover_samples)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise SensingError(f'{name} must be an integer >= 1, got {value!r}')
-        self._threshold = float(disagreement_threshold)
-        self._min_sensitivity = float(min_sensitivity)
+        self._threshold = threshold
+        self._min_sensitivity = min_sensitivity
         self._detect = detect_samples
         self._recover_samples = recover_samples
         self.reset()
@@ -345,6 +361,28 @@ class SensorFaultMonitor:
         self._fault_reason = ''
         self._last_raw = [math.nan, math.nan]
         self._frozen = [0, 0]
+        self._track = [None, None]
+        self._rate_prev = [math.nan, math.nan]
+        self._residual = [0.0, 0.0]
+        self._window_residual = [0.0, 0.0]
+
+    def _track_rates(self, raw, rates, dt):
+        """Advance each length's rate-integrated track; set its residual |rho_i - x_i| (m)."""
+        for i in (0, 1):
+            value, rate, previous = raw[i], _to_float(rates[i]), self._rate_prev[i]
+            self._rate_prev[i] = rate
+            track = self._track[i]
+            if not math.isfinite(value):
+                self._track[i] = None
+                self._residual[i] = 0.0
+            elif (track is None or not 0.0 < dt <= RATE_TRACK_MAX_DT
+                  or not (math.isfinite(rate) and math.isfinite(previous))):
+                self._track[i] = value
+                self._residual[i] = 0.0
+            else:
+                residual = value - (track + 0.5 * (rate + previous) * dt)
+                self._track[i] = value - residual * (1.0 - min(dt / RATE_TRACK_TAU, 1.0))
+                self._residual[i] = abs(residual)
 
     def _push(self, gamma):
         """Append a fused angle to the history (previous angle, smoothed increment)."""
@@ -384,20 +422,28 @@ class SensorFaultMonitor:
         return (lr * abs(math.sin(gamma)) >= floor * values[0]
                 and lr * abs(math.sin(geometry.psi - gamma)) >= floor * values[1])
 
-    def update(self, rho_1, rho_2, geometry):
-        """Process one sample of both lengths (m); return the FusionResult. Never raises."""
+    def update(self, rho_1, rho_2, geometry, rho_1_dot=math.nan, rho_2_dot=math.nan, dt=0.0):
+        """
+        Process one sample of both lengths (m); return the FusionResult.  Never raises.
+
+        rho_1_dot, rho_2_dot (m/s): the rate readings of the same sample, and dt (s) since the
+        previous sample, for the consistency check of each length (NaN: not available).
+        """
         raw = (_to_float(rho_1), _to_float(rho_2))
         for i in (0, 1):
             self._frozen[i] = self._frozen[i] + 1 if raw[i] == self._last_raw[i] else 0
             self._last_raw[i] = raw[i]
+        self._track_rates(raw, (rho_1_dot, rho_2_dot), _to_float(dt))
         if not isinstance(geometry, Geometry):
             return FusionResult(None, math.inf, False, False, 'none', 'ERROR',
                                 f'geometry must be a Geometry, got {type(geometry).__name__}')
         low, high = geometry.length_limits
         problems = (_length_problem(raw[0], low, high), _length_problem(raw[1], low, high))
-        values = [None if problems[i] else min(max(raw[i], low), high) for i in (0, 1)]
-        arcs = [None if values[i] is None else _arccos_of_length(geometry, values[i])
-                for i in (0, 1)]
+        value_1 = None if problems[0] else min(max(raw[0], low), high)
+        value_2 = None if problems[1] else min(max(raw[1], low), high)
+        values = (value_1, value_2)
+        arcs = (None if value_1 is None else _arccos_of_length(geometry, value_1),
+                None if value_2 is None else _arccos_of_length(geometry, value_2))
         if self._mode == self._BOTH:
             return self._update_both(geometry, raw, values, arcs, problems)
         if self._mode == self._ERROR:
@@ -439,6 +485,10 @@ class SensorFaultMonitor:
             self._ref_gamma = self._gamma_prev
             self._ref_inc = self._inc if self._have_inc else 0.0
             self._ref_age = 0
+            self._window_residual = [0.0, 0.0]
+        window = self._window_residual
+        window[0] = max(window[0], self._residual[0])
+        window[1] = max(window[1], self._residual[1])
         self._suspect += 1
         self._ref_age += 1
         if self._suspect < self._detect:
@@ -447,10 +497,22 @@ class SensorFaultMonitor:
                 gamma, disagreement, True, True, _NAMES[source], 'WARN',
                 f'rho_1 and rho_2 disagree by {disagreement:.3f} rad > {threshold:g} '
                 f'({self._suspect} of {self._detect} samples)')
-        return self._identify(psi, raw, arcs, gamma, disagreement)
+        return self._identify(geometry, raw, arcs, gamma, disagreement)
 
-    def _identify(self, psi, raw, arcs, gamma, disagreement):
+    def _rate_verdict(self, geometry, gamma):
+        """Return (faulty index, its residual in rad) if the rate evidence is clear, else None."""
+        arms = geometry.jacobian(gamma)
+        residuals = [self._window_residual[i] / max(abs(arms[i]), self._min_sensitivity, 1e-12)
+                     for i in (0, 1)]
+        faulty = 0 if residuals[0] > residuals[1] else 1
+        worst, other = residuals[faulty], residuals[1 - faulty]
+        if worst >= 0.5 * self._threshold and worst >= RATE_EVIDENCE_RATIO * other:
+            return faulty, worst
+        return None
+
+    def _identify(self, geometry, raw, arcs, gamma, disagreement):
         """Decide which sensor is faulty after a confirmed disagreement."""
+        psi = geometry.psi
         threshold = self._threshold
         head = f'by {disagreement:.3f} rad > {threshold:g} for {self._detect} samples'
         min_frozen = max(self._detect - 1, 1)
@@ -458,7 +520,11 @@ class SensorFaultMonitor:
         prediction = None
         if self._ref_gamma is not None:
             prediction = self._ref_gamma + self._ref_inc * self._ref_age
-        if frozen[0] != frozen[1]:
+        verdict = self._rate_verdict(geometry, gamma)
+        if verdict is not None:
+            faulty = verdict[0]
+            why = (f'{_NAMES[faulty]} departs from its own rate by {verdict[1]:.3f} rad')
+        elif frozen[0] != frozen[1]:
             faulty = 0 if frozen[0] else 1
             why = f'{_NAMES[faulty]} frozen at {raw[faulty]:.6g} m'
         elif prediction is None:

@@ -10,6 +10,8 @@ profiles here follow physics.md ("Trajectories for experiments", **[estimate]**)
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.validation import at_least, finite_number, positive_number
+
 __all__ = ['DemoSequence', 'PROFILES', 'ReferenceProfile', 'TrajectoryError']
 
 PROFILES = ('hold', 'step', 'sine', 'smooth_move')
@@ -19,24 +21,6 @@ _TWO_PI = 2.0 * math.pi
 
 class TrajectoryError(ValueError):
     """A trajectory parameter or sample time violates its constraint."""
-
-
-def _number(name, value):
-    """Return value as a float after checking it is a finite real number."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TrajectoryError(f'{name} must be a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise TrajectoryError(f'{name} must be finite, got {value!r}')
-    return value
-
-
-def _positive(name, value):
-    """Return value as a float after checking it is finite and > 0."""
-    value = _number(name, value)
-    if value <= 0.0:
-        raise TrajectoryError(f'{name} must be > 0, got {value!r}')
-    return value
 
 
 def _minimum_jerk(s):
@@ -79,16 +63,15 @@ class ReferenceProfile:
         """Check the profile name and that every number is finite; f, duration > 0."""
         if self.profile not in PROFILES:
             raise TrajectoryError(f'profile must be one of {PROFILES}, got {self.profile!r}')
-        _number('offset', self.offset)
-        _number('amplitude', self.amplitude)
-        _positive('frequency_hz', self.frequency_hz)
-        if _number('start_time', self.start_time) < 0.0:
-            raise TrajectoryError(f'start_time must be >= 0 s, got {self.start_time!r}')
-        _positive('duration', self.duration)
+        finite_number('offset', self.offset, TrajectoryError)
+        finite_number('amplitude', self.amplitude, TrajectoryError)
+        positive_number('frequency_hz', self.frequency_hz, TrajectoryError)
+        at_least('start_time', self.start_time, 0.0, TrajectoryError, ' s')
+        positive_number('duration', self.duration, TrajectoryError)
 
     def sample(self, t):
         """Return (position, velocity, acceleration) at time t (s)."""
-        t = _number('t', t)
+        t = finite_number('t', t, TrajectoryError)
         profile, offset = self.profile, self.offset
         if profile == 'hold':
             return offset, 0.0, 0.0
@@ -140,14 +123,13 @@ class DemoSequence:
 
     def __post_init__(self):
         """Check that every number is finite, durations > 0 (hold >= 0), 2 fades <= sine."""
-        _number('initial_angle', self.initial_angle)
-        _number('target', self.target)
-        _number('sine_amplitude', self.sine_amplitude)
+        finite_number('initial_angle', self.initial_angle, TrajectoryError)
+        finite_number('target', self.target, TrajectoryError)
+        finite_number('sine_amplitude', self.sine_amplitude, TrajectoryError)
         for name in ('move_duration', 'sine_frequency_hz', 'sine_duration', 'fade_duration',
                      'return_duration'):
-            _positive(name, getattr(self, name))
-        if _number('hold_duration', self.hold_duration) < 0.0:
-            raise TrajectoryError(f'hold_duration must be >= 0 s, got {self.hold_duration!r}')
+            positive_number(name, getattr(self, name), TrajectoryError)
+        at_least('hold_duration', self.hold_duration, 0.0, TrajectoryError, ' s')
         if 2.0 * self.fade_duration > self.sine_duration:
             raise TrajectoryError(
                 f'fade_duration must be <= sine_duration / 2 = {self.sine_duration / 2.0!r} s, '
@@ -170,7 +152,7 @@ class DemoSequence:
 
     def sample(self, t):
         """Return (position, velocity, acceleration) at time t (s); it holds outside [0, end]."""
-        t = _number('t', t)
+        t = finite_number('t', t, TrajectoryError)
         if t < self.sine_start:
             blend, rate, curvature = _minimum_jerk(t / self.move_duration)
             return self._blend(self.initial_angle, self.target, self.move_duration,

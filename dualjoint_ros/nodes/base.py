@@ -146,16 +146,24 @@ class DualJointNode(Node):
         return InputWatchdog(self.params['input_timeout'])
 
     def subscribe(self, msg_type, topic, handler, qos=LOOP_QOS):
-        """Subscribe so that a bad message is dropped, counted and logged, never raised."""
+        """
+        Subscribe so that a bad message is dropped, counted and logged, never raised.
+
+        Drops are counted under the resolved topic name (``subscription.topic_name``), as
+        refused outputs are under ``publisher.topic_name``.
+        """
+        subscription = None
+
         def guarded(msg):
             try:
                 handler(msg)
             except (ValueError, ArithmeticError) as error:
-                self.drop(topic, error)
-        return self.create_subscription(msg_type, topic, guarded, qos)
+                self.drop(topic if subscription is None else subscription.topic_name, error)
+        subscription = self.create_subscription(msg_type, topic, guarded, qos)
+        return subscription
 
     def drop(self, topic, error):
-        """Count a dropped input or refused output on topic and log it (throttled)."""
+        """Count a dropped input or refused output on topic (resolved name), log it throttled."""
         self.dropped[topic] = self.dropped.get(topic, 0) + 1
         self.last_drop = f'{topic}: {error}'
         self.get_logger().warning(

@@ -93,6 +93,7 @@ class ForceAllocatorNode(DualJointNode):
         self.weak_arm = 0
         self.health = _health(self.params)
         self.sent = (0.0, 0.0)  # the last forces sent: held by the plant until its next sample
+        self.safe = True  # zero forces (watchdog or a safe effort command) until an allocation
         self.measured_stamp_ns = None
         self.publisher = self.create_publisher(JointState, 'actuators/force_command', LOOP_QOS)
         self.subscribe(JointState, 'joint/state', self.on_state)
@@ -145,6 +146,9 @@ class ForceAllocatorNode(DualJointNode):
         self.pending = None
         if self.state_input.check(self.now_ns()):
             return
+        if self.safe:  # the commands restart: the force loops take a step from rest
+            self.health.restart()
+            self.safe = False
         command = self.allocate(tau)
         self.cycles += 1
         self.publish(self.publisher, force_command_to_msg, command, stamp)
@@ -187,9 +191,11 @@ class ForceAllocatorNode(DualJointNode):
     def _allocate(self, tau):
         params = self.params
         j_1, j_2 = self.geometry.jacobian(self.gamma)
-        failed = self.failed_actuators()
+        detected = self.health.failed if params['fault.auto_detect'] else (False, False)
+        declared = params['failed_actuator']
         allocation, arm_ok = allocate_with_failures(
-            j_1, j_2, self.gamma, tau, 'actuator_1' in failed, 'actuator_2' in failed,
+            j_1, j_2, self.gamma, tau, detected[0] or declared == 'actuator_1',
+            detected[1] or declared == 'actuator_2',
             params['mode'], params['force_limit'], params['blend_weight'],
             params['preload_force'])
         self.saturations += allocation.saturated
@@ -204,6 +210,7 @@ class ForceAllocatorNode(DualJointNode):
 
     def _zero_forces(self, now_ns):
         self.sent = (0.0, 0.0)
+        self.safe = True
         if now_ns:  # under use_sim_time and before the first /clock, there is no time to stamp
             self.publish(self.publisher, force_command_to_msg, ForceCommand(0.0, 0.0), now_ns,
                          True)

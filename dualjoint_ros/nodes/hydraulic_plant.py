@@ -2,15 +2,16 @@
 hydraulic_plant node: the simulated joint, its load and two force-controlled hydraulic actuators.
 
 Every 1 / ``rate_hz`` s it advances the simulation with the latest force command held, then
-publishes the sensor readings on actuators/state and the truth on joint/true_state,
-both stamped with the sample time.  A force command answers the sample whose stamp it carries:
-the plant counts deadline hits (answered before the next sample) and the sensor-to-actuation
-latency.  With ``lockstep`` the plant instead owns simulated time: it publishes /clock and takes
-the next step as soon as the force command answering its latest sample arrives, so the loop
-runs as fast as the machine allows and repeats sample for sample.  Watchdog: a force command
-older than ``input_timeout`` is replaced by zero force (valves centred), ERROR on
-/diagnostics, until fresh commands arrive; a safe output from the allocator is obeyed but
-answers no sample.
+publishes the sensor readings on actuators/state and the truth on joint/true_state, both stamped
+with the sample time. A force command answers the sample whose stamp it carries: the plant
+counts deadline hits (answered before the next sample) and the sensor-to-actuation latency; an
+answer to the previous sample, after the next one was sent, stays a miss but its latency counts
+too (core.metrics.LoopTiming). With ``lockstep`` the plant instead owns simulated time: it
+publishes /clock and takes the next step as soon as the force command answering its latest
+sample arrives, so the loop runs as fast as the machine allows and repeats sample for sample.
+Watchdog: a force command older than ``input_timeout`` is replaced by zero force (valves
+centred), ERROR on /diagnostics, until fresh commands arrive; a safe output from the allocator
+is obeyed but answers no sample.
 
 In real-time mode (the default), like hardware, the simulated joint lives in real time: each
 tick advances it by the time that really elapsed since the previous tick (at most MAX_CATCH_UP
@@ -25,7 +26,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from dualjoint_ros.core.hydraulics import FORCE_MODELS
-from dualjoint_ros.core.metrics import percentile
+from dualjoint_ros.core.metrics import LoopTiming
 from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.core.plant import (
     ACTUATOR_FAULT_MODES,
@@ -164,11 +165,9 @@ class HydraulicPlantNode(DualJointNode):
         self.sample_stamp_ns = None
         self.sent_ns = 0
         self.answered = True
+        self.previous = None  # (stamp, sent_ns) of the previous sample, a miss not yet answered
         self.last_tick_ns = None
-        self.deadline_hits = 0
-        self.deadline_misses = 0
-        self.latencies = []
-        self.jitters = []
+        self.timing = LoopTiming()
         self.link_random = random.Random(self.params['seed'])
         self.link_dropped = 0
         self.delayed = deque()
@@ -248,11 +247,15 @@ class HydraulicPlantNode(DualJointNode):
         self.command = (max(-limit, min(limit, command.force_1)),
                         max(-limit, min(limit, command.force_2)))
         self.command_input.arrived(now)
-        if safe or stamp != self.sample_stamp_ns or self.answered:
+        if safe:
+            return
+        if stamp != self.sample_stamp_ns or self.answered:
+            if self.previous is not None and stamp == self.previous[0]:
+                self.timing.late((now - self.previous[1]) * 1e-9)
+                self.previous = None
             return
         self.answered = True
-        self.deadline_hits += 1
-        self.latencies.append((now - self.sent_ns) * 1e-9)
+        self.timing.hit((now - self.sent_ns) * 1e-9)
         if self.lockstep:
             self.started = True
             self.sim_ns += self.period_ns
@@ -264,12 +267,12 @@ class HydraulicPlantNode(DualJointNode):
         elapsed = self.period
         if self.last_tick_ns is not None:
             elapsed = (now - self.last_tick_ns) * 1e-9
-            self.jitters.append(abs(elapsed - self.period))
+            self.timing.tick(abs(elapsed - self.period))
             elapsed = min(max(elapsed, 0.0), MAX_CATCH_UP)
         self.last_tick_ns = now
         self._release_delayed(now)
         if not self.answered:
-            self.deadline_misses += 1
+            self.timing.miss()
         self.step(elapsed, now)
 
     def on_lockstep_check(self):
@@ -282,7 +285,7 @@ class HydraulicPlantNode(DualJointNode):
         waited = (self.now_ns() - self.sent_ns) * 1e-9
         if waited > self.params['lockstep_timeout']:
             self.lockstep_timeouts += 1
-            self.deadline_misses += 1
+            self.timing.miss()
             self.get_logger().warning(
                 f'lockstep: no force command for sample {self.sample_stamp_ns} ns after '
                 f'{waited:.2f} s; advancing without it (the run is no longer deterministic)',
@@ -296,6 +299,7 @@ class HydraulicPlantNode(DualJointNode):
         sample = self.plant.advance(command[0], command[1], elapsed) if elapsed > 0.0 \
             else self.plant.last_sample
         self.cycles += 1
+        self.previous = None if self.answered else (self.sample_stamp_ns, self.sent_ns)
         self.sample_stamp_ns = stamp_ns
         self.answered = False
         self._publish_sample(sample, stamp_ns)
@@ -317,18 +321,8 @@ class HydraulicPlantNode(DualJointNode):
 
     def diagnostic_report(self, now_ns):
         """Report deadline hit rate, latency and jitter percentiles, and the command age."""
-        total = self.deadline_hits + self.deadline_misses
-        latencies, self.latencies = self.latencies, []
-        jitters, self.jitters = self.jitters, []
         values = {'sim_time_s': self.plant.time, 'lockstep': self.lockstep,
-                  'deadline_hit_rate': self.deadline_hits / total if total else 0.0,
-                  'deadline_misses': self.deadline_misses}
-        self.deadline_hits = self.deadline_misses = 0
-        for name, data in (('latency', latencies), ('jitter', jitters)):
-            if data:
-                values.update({f'{name}_p50_ms': 1e3 * percentile(data, 50),
-                               f'{name}_p99_ms': 1e3 * percentile(data, 99),
-                               f'{name}_max_ms': 1e3 * max(data)})
+                  **self.timing.window()}
         if self.lockstep:
             values['lockstep_timeouts'] = self.lockstep_timeouts
         if self.params['link.drop_fraction'] or self.params['link.delay']:

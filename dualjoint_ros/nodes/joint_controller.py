@@ -16,6 +16,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.control_law import (
+    AppliedTorqueMonitor,
     CONTROLLER_TYPES,
     ControllerConfigError,
     DEFAULT_OMEGA_A,
@@ -65,6 +66,9 @@ class JointControllerNode(DualJointNode):
         Param('acceleration_feedforward', True, 'Add I_hat * desired acceleration (eq. 17)'),
         Param('torque_limit', 40.0, 'Saturation of the commanded torque', 'N m',
               low=0.01, high=10000.0),
+        Param('anti_windup.torque_tolerance', 2.0, 'PID integral held while the measured '
+              'joint torque (joint/state effort) misses the command by more than this + 30 % '
+              'for 20 ms [estimate]', 'N m', low=0.01, high=10000.0),
         INPUT_TIMEOUT,
     )
 
@@ -73,6 +77,8 @@ class JointControllerNode(DualJointNode):
         super().__init__(**kwargs)
         self.controller = JointController(
             **_controller_settings(self.params), sample_period=NOMINAL_PERIOD)
+        self.applied = AppliedTorqueMonitor(self.params['anti_windup.torque_tolerance'])
+        self.held_samples = 0
         self.state_input = self.make_watchdog()
         self.reference_input = self.make_watchdog()
         self.reference = None
@@ -100,6 +106,7 @@ class JointControllerNode(DualJointNode):
         settings = {SETTINGS[name]: self.params[name] for name in changed if name in SETTINGS}
         if settings:
             self.controller.configure(**settings)
+        self.applied.tolerance = self.params['anti_windup.torque_tolerance']
         self.state_input.set_timeout(self.params['input_timeout'])
         self.reference_input.set_timeout(self.params['input_timeout'])
 
@@ -123,27 +130,45 @@ class JointControllerNode(DualJointNode):
         stamp = stamp_to_ns(msg.header.stamp)
         reading = joint_reading_from_msg(msg)
         self.state_input.arrived(self.now_ns())
+        if self.sim_time and self.last_stamp_ns is not None and stamp < self.last_stamp_ns:
+            self._restart_from(stamp)
         if self.sim_time and (self.reference is None or self.reference.end_ns < stamp):
             self.waiting = (stamp, reading)
             return
         self.answer(stamp, reading)
 
+    def _restart_from(self, stamp):
+        """
+        Sim time jumped backwards (a lockstep plant restarted): start the controller afresh.
+
+        A reference that begins after the sample belongs to the run before the jump and is
+        dropped, so the sample waits for a reference of the new run.
+        """
+        self.safe = True
+        self.waiting = None
+        if self.reference is not None and self.reference.start_ns > stamp:
+            self.reference = None
+
     def answer(self, stamp, reading):
         """Run the control law for one sample and publish its torque with the sample's stamp."""
         now = self.now_ns()
-        if not self.sim_time and self.reference_input.check(now):
+        if self.reference is None or (
+                not self.sim_time and self.reference_input.check(now)):
             self._go_safe(now)
             return
         if self.safe:
             self.controller.reset()
+            self.applied.reset()
             self.safe = False
             self.last_stamp_ns = None
         dt = NOMINAL_PERIOD if self.last_stamp_ns is None else (stamp - self.last_stamp_ns) * 1e-9
         self.last_stamp_ns = stamp
+        following = self.applied.update(self.controller.last_output.torque, reading.torque, dt)
+        self.held_samples += not following
         reference = self.reference.at(stamp, MAX_EXTRAPOLATION)
         output = self.controller.step(
             reference.position, reference.velocity, reference.acceleration,
-            reading.gamma, reading.gamma_dot, dt)
+            reading.gamma, reading.gamma_dot, dt, not following)
         self.cycles += 1
         self.last_error = output.error
         self.error_square_sum += output.error * output.error
@@ -178,6 +203,8 @@ class JointControllerNode(DualJointNode):
         values = {'controller_type': self.controller.controller_type,
                   'tracking_error_rad': self.last_error, 'tracking_error_rms_rad': rms,
                   'torque_limit_hits': self.limit_hits,
+                  'pid_integral_n_m': self.controller.integral,
+                  'integral_held_samples': self.held_samples,
                   **{f'{name}_input_age_s': 'never' if age is None else age
                      for name, age in ages.items()}}
         stale = [name for name, watch in (
@@ -185,6 +212,9 @@ class JointControllerNode(DualJointNode):
             if watch.check(now_ns)]
         if stale:
             return 'ERROR', f'zero torque: {" and ".join(stale)} stale or never received', values
+        if not self.applied.following:
+            return 'WARN', ('integral held: the measured joint torque misses the command '
+                            '(force limits, or the allocator or the plant not actuating)'), values
         return 'OK', f'{self.controller.controller_type} tracking', values
 
 

@@ -110,10 +110,11 @@ class SensorFusionNode(DualJointNode):
             if self.last_output is not None:
                 self.publish(self.publisher, joint_reading_to_msg, self.last_output, stamp)
             return
-        result = self.monitor.update(reading.rho_1, reading.rho_2, self.geometry)
-        self.last_result = result
         dt = 0.0 if self.last_stamp_ns is None else (stamp - self.last_stamp_ns) * 1e-9
         self.last_stamp_ns = stamp
+        result = self.monitor.update(reading.rho_1, reading.rho_2, self.geometry,
+                                     reading.rho_1_dot, reading.rho_2_dot, dt)
+        self.last_result = result
         if result.gamma is None:
             self.last_output = None
             return

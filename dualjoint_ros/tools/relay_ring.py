@@ -6,7 +6,8 @@ A plant-like source publishes a sensor_msgs/JointState on a timer at ``rate_hz``
 message of the shape the system sends on that hop and forward it; the source accounts the
 answer exactly as hydraulic_plant does (a hit when the answer carrying the sample's stamp
 arrives before the next sample is due, a miss otherwise; latency = arrival time - the time the
-sample was sent; timer jitter) and reports the same /diagnostics keys once a steady second.
+sample was sent, also of an answer to the previous sample that came too late; timer jitter:
+core.metrics.LoopTiming) and reports the same /diagnostics keys once a steady second.
 No computation anywhere: what it measures is rclpy, the executor and DDS alone, with the same
 QoS (LOOP_QOS) and the same executor and spin loop (``dualjoint_ros.nodes.base.run``) as the
 system.
@@ -25,7 +26,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
-from dualjoint_ros.core.metrics import percentile
+from dualjoint_ros.core.metrics import LoopTiming
 from dualjoint_ros.core.parameters import ParameterError
 from dualjoint_ros.nodes.base import DIAGNOSTICS_PERIOD, DIAGNOSTICS_QOS, LOOP_QOS, run
 from msg_adapters import (
@@ -68,12 +69,10 @@ class RingSource(Node):
         self.sample_stamp_ns = None
         self.sent_ns = 0
         self.answered = True
+        self.previous = None  # (stamp, sent_ns) of the previous sample, a miss not yet answered
         self.last_tick_ns = None
         self.cycles = 0
-        self.deadline_hits = 0
-        self.deadline_misses = 0
-        self.latencies = []
-        self.jitters = []
+        self.timing = LoopTiming()
         self.publisher = self.create_publisher(JointState, TOPICS[0], LOOP_QOS)
         self.create_subscription(JointState, TOPICS[-1], self.on_answer, LOOP_QOS)
         self._diagnostics = self.create_publisher(
@@ -99,10 +98,12 @@ class RingSource(Node):
         stamp = stamp_to_ns(msg.header.stamp)
         now = self.now_ns()
         if stamp != self.sample_stamp_ns or self.answered:
+            if self.previous is not None and stamp == self.previous[0]:
+                self.timing.late((now - self.previous[1]) * 1e-9)
+                self.previous = None
             return
         self.answered = True
-        self.deadline_hits += 1
-        self.latencies.append((now - self.sent_ns) * 1e-9)
+        self.timing.hit((now - self.sent_ns) * 1e-9)
         if self.lockstep:
             self.tick(self.now_ns())
 
@@ -110,21 +111,22 @@ class RingSource(Node):
         """Real-time mode: count an unanswered sample a miss, publish the next one."""
         now = self.now_ns()
         if self.last_tick_ns is not None:
-            self.jitters.append(abs((now - self.last_tick_ns) * 1e-9 - self.period))
+            self.timing.tick(abs((now - self.last_tick_ns) * 1e-9 - self.period))
         self.last_tick_ns = now
         if not self.answered:
-            self.deadline_misses += 1
+            self.timing.miss()
         self.tick(now)
 
     def on_lockstep_check(self):
         """Lockstep: a sample unanswered for LOCKSTEP_RESTART s is a miss; send the next one."""
         if not self.answered and (self.now_ns() - self.sent_ns) * 1e-9 > LOCKSTEP_RESTART:
-            self.deadline_misses += 1
+            self.timing.miss()
             self.tick(self.now_ns())
 
     def tick(self, stamp_ns):
         """Publish a new sample stamped stamp_ns."""
         self.cycles += 1
+        self.previous = None if self.answered else (self.sample_stamp_ns, self.sent_ns)
         self.sample_stamp_ns = stamp_ns
         self.answered = False
         self.sample.header.stamp = stamp_from_ns(stamp_ns)
@@ -137,19 +139,10 @@ class RingSource(Node):
         elapsed = (steady - self._last_report_steady_ns) * 1e-9
         rate = (self.cycles - self._cycles_at_report) / elapsed if elapsed > 0 else 0.0
         self._last_report_steady_ns, self._cycles_at_report = steady, self.cycles
-        total = self.deadline_hits + self.deadline_misses
-        latencies, self.latencies = self.latencies, []
-        jitters, self.jitters = self.jitters, []
         values = {'achieved_rate_hz': rate, 'lockstep': self.lockstep,
-                  'deadline_hit_rate': self.deadline_hits / total if total else 0.0,
-                  'deadline_misses': self.deadline_misses}
-        self.deadline_hits = self.deadline_misses = 0
-        for name, data in (('latency', latencies), ('jitter', jitters)):
-            if data:
-                values.update({f'{name}_p50_ms': 1e3 * percentile(data, 50),
-                               f'{name}_p99_ms': 1e3 * percentile(data, 99),
-                               f'{name}_max_ms': 1e3 * max(data)})
-        level, message = ('OK', 'relaying') if latencies else ('ERROR', 'no answer in 1 s')
+                  **self.timing.window()}
+        level, message = ('OK', 'relaying') if 'latency_p50_ms' in values \
+            else ('ERROR', 'no answer in 1 s')
         status = diagnostic_status(
             self.get_fully_qualified_name(), 'relay_ring', level, message, values)
         self._diagnostics.publish(diagnostic_array(self.now_ns(), [status]))

@@ -82,3 +82,35 @@ def test_both_missing_at_once_is_a_common_cause_not_two_failures():
     for _ in range(5):  # then one alone misses: that one is declared
         monitor.update((200.0, -150.0), (200.0, 0.0), DT)
     assert monitor.failed == [False, True]
+
+
+def test_misses_while_settling_after_a_restart_are_not_counted():
+    """A step from rest the force loop follows slowly: ignored for settle_s, then counted."""
+    monitor = ActuatorHealthMonitor(detect_samples=5, settle_s=0.099)
+    for _ in range(49):  # 0.098 s of a dead actuator 2, within the settling time
+        assert monitor.update((300.0, 300.0), (300.0, 0.0), DT) == [False, False]
+    failed_at = next(k for k in range(20)
+                     if monitor.update((300.0, 300.0), (300.0, 0.0), DT)[1])
+    assert failed_at == 4 + 1  # the sample that ends the settling, then five misses
+    monitor.clear()
+    assert monitor.failed == [False, False]
+
+
+def test_restart_and_a_gap_start_the_settling_again():
+    monitor = ActuatorHealthMonitor(detect_samples=3, settle_s=0.05)
+    for force in _lagged(100.0, 100):
+        monitor.update((100.0, 100.0), (force, force), DT)
+    monitor.restart()
+    for _ in range(20):  # 40 ms < 50 ms
+        assert monitor.update((100.0, 100.0), (100.0, 0.0), DT) == [False, False]
+    monitor = ActuatorHealthMonitor(detect_samples=3, settle_s=0.05)
+    for force in _lagged(100.0, 100):
+        monitor.update((100.0, 100.0), (force, force), DT)
+    assert monitor.update((100.0, 100.0), (100.0, 0.0), 0.06) == [False, False]  # a gap
+    for _ in range(20):
+        assert monitor.update((100.0, 100.0), (100.0, 0.0), DT) == [False, False]
+    for _ in range(5):  # the last 10 ms of the settling
+        assert monitor.update((100.0, 100.0), (100.0, 0.0), DT) == [False, False]
+    for _ in range(3):
+        monitor.update((100.0, 100.0), (100.0, 0.0), DT)
+    assert monitor.failed == [False, True]

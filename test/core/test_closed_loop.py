@@ -133,15 +133,17 @@ def test_underestimated_inertia_tracks_much_worse(lockstep_sine):
 
 def test_unstable_loop_is_flagged_not_raised():
     # A 0.5 Hz force loop puts a lag pole at 3.1 rad/s below the 15 rad/s crossover: the PID
-    # loop is unstable and the joint runs into an end stop after about 2 s.  (With fault
-    # auto-detection on, the allocator declares the slow actuators failed one after the other
-    # and commands zero force; that run is flagged too, by the error bound or the end stops.)
+    # loop is unstable and the joint runs into an end stop after about 2 s.  (Without the
+    # controller's anti-windup on the applied torque, fault auto-detection declares the slow
+    # actuators failed one after the other and commands zero force; that run is flagged too,
+    # by the error bound or the end stops.)
     slow = {'force_model': 'rate_limited', 'force_loop_options': {'bandwidth_hz': 0.5}}
-    detected = simulate(SINE, 4.0, plant_options=slow)
+    detected = simulate(SINE, 4.0, plant_options=slow, anti_windup_tolerance=1e4)
     assert [failure[1] for failure in detected.actuator_failures] == ['actuator_1', 'actuator_2']
-    assert detected.diverged
-    assert ('exceeded the bound 1 rad' in detected.divergence_reason
-            or 'end stops' in detected.divergence_reason)
+    for flagged in (detected, simulate(SINE, 4.0, plant_options=slow)):
+        assert flagged.diverged
+        assert ('exceeded the bound 1 rad' in flagged.divergence_reason
+                or 'end stops' in flagged.divergence_reason)
     run = simulate(SINE, 4.0, plant_options=slow, fault_auto_detect=False)
     assert run.diverged
     assert 'end stops' in run.divergence_reason
@@ -217,9 +219,11 @@ def test_dead_actuator_is_detected_and_the_other_takes_the_torque():
     run = simulate(SINE, 2.0, plant_options=_first_loop_dead())
     assert [failure[1] for failure in run.actuator_failures] == ['actuator_1']
     detected_at = run.actuator_failures[0][0]
-    # The dead loop reads only sensor noise (0.5 N) against the ~100 N the command implies;
-    # 25 missing samples after the first: detected at 52 ms.
-    assert detected_at == pytest.approx(0.052)
+    # The dead loop reads only sensor noise (0.5 N) against the ~100 N the command implies.
+    # Misses count only after the monitor's 0.2 s settling from the start of the commands,
+    # then 25 missing samples (50 ms) while the command implies more than 25 N + 30 %:
+    # detected at 0.398 s (the command is below that until about 0.35 s).
+    assert 0.2 + 0.05 <= detected_at <= 0.45
     assert run.actuator_failures[0][2].startswith('actuator_1 measured')
     after = [i for i, t in enumerate(run.time) if t >= detected_at]
     assert all(run.force_1[i] == 0.0 for i in after)
@@ -243,8 +247,8 @@ def test_filtered_difference_velocity_also_tracks():
 
 
 @pytest.mark.parametrize('kwargs, error, match', [
-    ({'duration': 0.0}, ClosedLoopError, 'duration must be finite and > 0'),
-    ({'period': -0.002}, ClosedLoopError, 'period must be finite and > 0'),
+    ({'duration': 0.0}, ClosedLoopError, 'duration must be > 0 s'),
+    ({'period': -0.002}, ClosedLoopError, 'period must be > 0 s'),
     ({'error_bound': math.nan}, ClosedLoopError, 'error_bound'),
     ({'velocity_method': 'guess'}, ClosedLoopError, 'velocity_method must be one of'),
     ({'geometry': 'square'}, ClosedLoopError, 'geometry must be a Geometry'),

@@ -19,6 +19,7 @@ from dualjoint_ros.core.control_design import (
     plant_model,
 )
 from dualjoint_ros.core.control_law import (
+    AppliedTorqueMonitor,
     CONTROLLER_TYPES,
     ControllerConfigError,
     ControlOutput,
@@ -192,7 +193,7 @@ def test_loop_margins_flags_an_unstable_loop():
 
 
 @pytest.mark.parametrize('call, match', [
-    (lambda: plant_model(0.0), 'inertia must be finite and > 0'),
+    (lambda: plant_model(0.0), 'inertia must be > 0 kg m'),
     (lambda: pd_design(-1.0), 'inertia_estimate'),
     (lambda: pid_design(I_HAT, math.nan), 'pid_pole'),
     (lambda: pd_design(I_HAT, 0.0), 'pd_pole'),
@@ -551,15 +552,15 @@ def test_reset_clears_integral_lead_and_last_output():
 
 @pytest.mark.parametrize('setting, value, match', [
     ('controller_type', 'lqr', r"controller_type must be one of \('pd', 'pid', 'hinf'\)"),
-    ('inertia_estimate', 0.0, 'inertia_estimate must be finite and > 0 kg m'),
+    ('inertia_estimate', 0.0, 'inertia_estimate must be > 0 kg m'),
     ('inertia_estimate', 'heavy', 'inertia_estimate must be a number'),
-    ('pd_pole', -1.0, 'pd_pole must be finite and > 0 rad/s'),
-    ('pid_pole', -1.0, 'pid_pole must be finite and > 0 rad/s'),
+    ('pd_pole', -1.0, 'pd_pole must be > 0 rad/s'),
+    ('pid_pole', -1.0, 'pid_pole must be > 0 rad/s'),
     ('pid_pole', math.inf, 'pid_pole must be finite and > 0 rad/s'),
     ('omega_a', math.nan, 'omega_a must be finite and > 0 rad/s'),
     ('acceleration_feedforward', 1, 'acceleration_feedforward must be True or False'),
-    ('torque_limit', 0.0, 'torque_limit must be finite and > 0 N m'),
-    ('sample_period', -0.002, 'sample_period must be finite and > 0 s'),
+    ('torque_limit', 0.0, 'torque_limit must be > 0 N m'),
+    ('sample_period', -0.002, 'sample_period must be > 0 s'),
     ('sample_period', True, 'sample_period must be a number'),
     ('gain', 1.0, "unknown controller setting 'gain'; allowed: controller_type"),
 ])
@@ -602,3 +603,45 @@ def test_configure_applies_valid_changes():
     out = controller.step(10.0, 0.0, 0.0, 0.0, 0.0, 0.002)
     assert out.torque == 30.0
     assert issubclass(ControllerConfigError, ValueError)
+
+
+# ------------------------------------------------------------- anti-windup on the applied torque
+
+def test_applied_torque_monitor_follows_a_lagging_actuation():
+    """A 100 Hz force loop following torque steps is 'following'; nothing applied is not."""
+    monitor = AppliedTorqueMonitor()
+    applied, dt = 0.0, 0.002
+    blend = 1.0 - math.exp(-2 * math.pi * 100.0 * dt)
+    for command in [5.0] * 100 + [-20.0] * 100 + [0.0] * 100:
+        applied += blend * (command - applied)
+        assert monitor.update(command, applied, dt)
+    for samples in range(1, 20):
+        following = monitor.update(10.0, 0.0, dt)
+        if not following:
+            break
+    # 10 N m expected after the lag against 0 measured: misses from the sample where the
+    # expected torque exceeds 2 N m / 0.7; not following once they last 20 ms.
+    assert not following and 10 <= samples <= 14
+    assert monitor.update(10.0, 9.5, dt)  # applied again: following at once
+
+
+def test_applied_torque_monitor_ignores_bad_samples_and_validates():
+    monitor = AppliedTorqueMonitor(hold_time=0.004)
+    for bad in ((math.nan, 0.0, 0.002), (10.0, math.inf, 0.002), (10.0, 0.0, 0.0),
+                (10.0, 0.0, -1.0)):
+        assert monitor.update(*bad)
+    with pytest.raises(ControllerConfigError, match='anti_windup.torque_tolerance'):
+        AppliedTorqueMonitor(tolerance=0.0)
+
+
+def test_held_integral_does_not_grow():
+    controller = JointController(controller_type='pid')
+    for _ in range(50):
+        controller.step(0.1, 0.0, 0.0, 0.0, 0.0, 0.002)
+    grown = controller.integral
+    assert grown > 0.0
+    for _ in range(50):
+        controller.step(0.1, 0.0, 0.0, 0.0, 0.0, 0.002, hold_integral=True)
+    assert controller.integral == grown
+    controller.step(0.1, 0.0, 0.0, 0.0, 0.0, 0.002)
+    assert controller.integral > grown

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from dualjoint_ros.core.metrics import (
+    LoopTiming,
     MetricsError,
     percentile,
     rms,
@@ -96,3 +97,56 @@ def test_tracking_summary_refuses_inconsistent_data(arguments, match):
 
 def test_metrics_error_is_a_value_error():
     assert issubclass(MetricsError, ValueError)
+
+
+# --------------------------------------------------------------------------------------------
+# Loop timing (the plant's and the relay ring's deadline, latency and jitter windows)
+
+
+def test_loop_timing_window_counts_hits_misses_and_percentiles():
+    timing = LoopTiming()
+    for latency in (1e-3, 2e-3, 3e-3):
+        timing.hit(latency)
+    timing.miss()
+    timing.tick(1e-4)
+    timing.tick(3e-4)
+    window = timing.window()
+    assert set(window) == {'deadline_hit_rate', 'deadline_misses', 'latency_p50_ms',
+                           'latency_p99_ms', 'latency_max_ms', 'jitter_p50_ms',
+                           'jitter_p99_ms', 'jitter_max_ms'}
+    assert window['deadline_hit_rate'] == 0.75
+    assert window['deadline_misses'] == 1
+    assert window['latency_p50_ms'] == pytest.approx(2.0)
+    assert window['latency_p99_ms'] == pytest.approx(2.0 + 0.98 * 1.0)
+    assert window['latency_max_ms'] == pytest.approx(3.0)
+    assert window['jitter_p50_ms'] == pytest.approx(0.2)
+    assert window['jitter_p99_ms'] == pytest.approx(0.1 + 0.99 * 0.2)
+    assert window['jitter_max_ms'] == pytest.approx(0.3)
+
+
+def test_loop_timing_late_answer_is_a_miss_with_its_latency():
+    timing = LoopTiming()
+    timing.hit(1e-3)
+    timing.miss()  # the next sample went out unanswered ...
+    timing.late(4e-3)  # ... and its answer came 4 ms after it was sent
+    window = timing.window()
+    assert window['deadline_hit_rate'] == 0.5 and window['deadline_misses'] == 1
+    assert window['latency_p50_ms'] == pytest.approx(2.5)
+    assert window['latency_max_ms'] == pytest.approx(4.0)
+    assert 'jitter_p50_ms' not in window  # no timer tick recorded
+
+
+def test_loop_timing_window_starts_a_new_window():
+    timing = LoopTiming()
+    timing.hit(5e-3)
+    timing.tick(2e-4)
+    timing.window()
+    assert timing.window() == {'deadline_hit_rate': 0.0, 'deadline_misses': 0}
+    timing.miss()
+    timing.miss()
+    timing.hit(1e-3)
+    window = timing.window()
+    assert window['deadline_hit_rate'] == pytest.approx(1.0 / 3.0)
+    assert window['deadline_misses'] == 2
+    assert window['latency_max_ms'] == pytest.approx(1.0)  # the 5 ms of the last window gone
+    assert (timing.hits, timing.misses, timing.latencies, timing.jitters) == (0, 0, [], [])

@@ -352,6 +352,80 @@ def test_stuck_sensor_is_detected_and_attributed(sensor, t_fault):
     assert worst < 3e-3
 
 
+def rates_of(gamma, rng):
+    """Return (n, 2) rate readings j_i gamma_dot with the plant's rate noise (1e-3 m/s)."""
+    t = np.arange(len(gamma)) * DT
+    _, gamma_dot = sine(t)
+    exact = np.array([GEOMETRY.jacobian(g) for g in gamma]) * gamma_dot[:, None]
+    return exact + rng.normal(0.0, RATE_NOISE, exact.shape)
+
+
+def run_monitor_with_rates(lengths, rates, monitor=None):
+    monitor = monitor or SensorFaultMonitor()
+    return [monitor.update(a, b, GEOMETRY, a_dot, b_dot, DT if k else 0.0)
+            for k, ((a, b), (a_dot, b_dot)) in enumerate(zip(lengths, rates, strict=True))]
+
+
+def selected_and_fast(gamma, sensor, start):
+    """Return the first sample from start where sensor is the rule's choice and moving fast."""
+    t = np.arange(len(gamma)) * DT
+    _, gamma_dot = sine(t)
+    for k in range(start, len(gamma)):
+        selected = gamma[k] > PSI / 2 + 0.1 if sensor == 1 else gamma[k] < PSI / 2 - 0.1
+        if selected and abs(gamma_dot[k]) > 1.0:
+            return k
+    raise AssertionError('never selected while moving fast')
+
+
+def test_rate_track_raises_no_false_alarm_on_healthy_sensors():
+    _, gamma, lengths = trajectory(4.0)
+    results = run_monitor_with_rates(lengths, rates_of(gamma, np.random.default_rng(1)))
+    assert all(r.status_level == 'OK' and r.healthy_1 and r.healthy_2 for r in results)
+
+
+@pytest.mark.parametrize('sensor', [1, 2])
+@pytest.mark.parametrize('seed', range(8))
+def test_noisy_selected_sensor_is_isolated_by_its_own_rate(sensor, seed):
+    """5e-3 m of noise on the selected sensor: blamed on it, never on both or the other."""
+    _, gamma, lengths = trajectory(2.0, seed)
+    rng = np.random.default_rng(100 + seed)
+    k0 = selected_and_fast(gamma, sensor, 100)
+    lengths[k0:, sensor - 1] += rng.normal(0.0, 5e-3, len(lengths) - k0)
+    results = run_monitor_with_rates(lengths, rates_of(gamma, rng))
+    detected = detection_index(results, sensor)
+    other = 3 - sensor
+    assert k0 <= detected <= k0 + 40
+    assert getattr(results[detected], 'healthy_%d' % other), results[detected].reason
+    assert f'rho_{sensor} departs from its own rate' in results[detected].reason
+    after = results[detected:]
+    assert all(r.status_level == 'WARN' and r.source == f'rho_{other}' for r in after)
+    worst = max(abs(r.gamma - g) for r, g in zip(after, gamma[detected:], strict=True))
+    assert worst < 3e-3
+
+
+@pytest.mark.parametrize('sensor', [1, 2])
+def test_lagging_selected_sensor_is_isolated_by_its_own_rate(sensor):
+    """A 0.1 s first-order lag on the selected sensor while the joint moves fast."""
+    _, gamma, lengths = trajectory(2.0)
+    k0 = selected_and_fast(gamma, sensor, 100)
+    blend = 1.0 - math.exp(-DT / 0.1)
+    lagged = lengths[k0, sensor - 1]
+    for k in range(k0, len(lengths)):
+        lagged += blend * (lengths[k, sensor - 1] - lagged)
+        lengths[k, sensor - 1] = lagged
+    rates = rates_of(gamma, np.random.default_rng(2))
+    results = run_monitor_with_rates(lengths, rates)
+    detected = detection_index(results, sensor)
+    assert getattr(results[detected], 'healthy_%d' % (3 - sensor)), results[detected].reason
+    assert f'rho_{sensor} departs from its own rate' in results[detected].reason
+    print(f'\nlag on selected rho_{sensor}: isolated {detected - k0} samples after its onset')
+    # Without rate readings the fused history follows the selected, lagging sensor and the
+    # healthy one is blamed (the limit the rate check removes), at the same sample.
+    blind = run_monitor(lengths)
+    assert not getattr(blind[detected], 'healthy_%d' % (3 - sensor))
+    assert 'off prediction' in blind[detected].reason
+
+
 @pytest.mark.parametrize('sensor', [1, 2])
 def test_dropout_switches_at_once_and_recovers_with_hysteresis(sensor):
     t, gamma, lengths = trajectory()
@@ -445,7 +519,7 @@ def test_update_never_raises_on_garbage():
     ({'detect_samples': 2.5}, 'detect_samples'),
     ({'recover_samples': False}, 'recover_samples'),
     ({'recover_samples': -3}, 'recover_samples must be an integer >= 1'),
-    ({'min_sensitivity': -1e-3}, 'min_sensitivity must be a finite number >= 0 m/rad'),
+    ({'min_sensitivity': -1e-3}, 'min_sensitivity must be >= 0 m/rad'),
     ({'min_sensitivity': math.inf}, 'min_sensitivity'),
 ])
 def test_monitor_validates_parameters(kwargs, pattern):

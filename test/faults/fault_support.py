@@ -12,6 +12,7 @@ probe missed.  ``TABLE`` collects the suite's summary (written by conftest.py at
 """
 
 from bisect import bisect_right
+from contextlib import contextmanager
 import itertools
 import math
 import os
@@ -22,7 +23,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from ros_helpers import Probe, Processes, wait_until
+from ros_helpers import next_domain_id, Probe, Processes, wait_until
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 import yaml
@@ -362,6 +363,39 @@ class System:
         self.processes.stop_all()
 
 
+@contextmanager
+def sine_system(tmp_dir, topics):
+    """
+    Run the System of a live fault module: tracking SINE, recording topics; close it after.
+
+    Yields it once every node reports OK and the sine's start transient (1.5 s) is over.
+    """
+    running = System(tmp_dir, next_domain_id(), {'reference_generator': SINE}, topics=topics)
+    try:
+        running.wait_all_ok()
+        time.sleep(1.5)  # the sine's start transient
+        yield running
+    finally:
+        running.close()
+
+
+def fault_values(part, index, mode, magnitude=0.0):
+    """
+    Return the plant parameters injecting (or, with 'none', clearing) a fault of part index.
+
+    part is 'sensor' or 'actuator' (fault.sensor_N.*, fault.actuator_N.*).  The magnitude goes
+    first when injecting and last when clearing: rclpy's SetParameters service applies a
+    request's parameters one at a time, and the plant crashes on a 'lag' mode with the
+    default magnitude 0 (see the report: the plant does not validate its fault parameters
+    before applying them).
+    """
+    mode_value = {f'fault.{part}_{index}.mode': mode}
+    magnitude_value = {f'fault.{part}_{index}.magnitude': magnitude}
+    if mode == 'none':
+        return {**mode_value, **magnitude_value}
+    return {**magnitude_value, **mode_value}
+
+
 # -- analysis of the recordings ------------------------------------------------------------------
 def stamp(msg):
     """Return the stamp (ns) of a Sample or a message."""
@@ -493,6 +527,14 @@ def latched_failures(system, start_ns, end_ns=None):
         elif any(zero):
             failed.add(f'actuator_{zero.index(True) + 1}')
     return sorted(failed)
+
+
+def max_pid_integral(system, start_ns, end_ns):
+    """Return the largest |PID integral| (N m) the controller reported in [start_ns, end_ns]."""
+    return max((abs(float(entry[4]['pid_integral_n_m']))
+                for entry in list(system.diagnostics.history)
+                if entry[1] == '/joint_controller' and 'pid_integral_n_m' in entry[4]
+                and start_ns < entry[0] <= end_ns), default=0.0)
 
 
 def back_within(errors, after_ns, bound, hold_ns=500_000_000):

@@ -20,6 +20,7 @@ from fault_support import (
     clean_errors,
     DIAGNOSTICS_PERIOD_S,
     error_stats,
+    fault_values,
     finite_everywhere,
     GEOMETRY,
     in_window,
@@ -29,15 +30,14 @@ from fault_support import (
     plant_stamps,
     probe_missed,
     since,
-    SINE,
+    sine_system,
     stamp,
-    System,
     TABLE,
     tracking_errors,
     wait_tracking,
 )
 import pytest
-from ros_helpers import next_domain_id, wait_until
+from ros_helpers import wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -80,23 +80,9 @@ ACTUATOR_FAULTS = [(1, 'zero', 0.0, None), (2, 'stuck', 0.0, None),
 
 @pytest.fixture(scope='module')
 def system(tmp_path_factory):
-    running = System(tmp_path_factory.mktemp('actuator_faults'), next_domain_id(),
-                     {'reference_generator': SINE},
-                     topics=('truth', 'actuators', 'force', 'reference'))
-    try:
-        running.wait_all_ok()
-        time.sleep(1.5)
+    with sine_system(tmp_path_factory.mktemp('actuator_faults'),
+                     ('truth', 'actuators', 'force', 'reference')) as running:
         yield running
-    finally:
-        running.close()
-
-
-def fault_values(actuator, mode, magnitude=0.0):
-    mode_value = {f'fault.actuator_{actuator}.mode': mode}
-    magnitude_value = {f'fault.actuator_{actuator}.magnitude': magnitude}
-    if mode == 'none':
-        return {**mode_value, **magnitude_value}
-    return {**magnitude_value, **mode_value}
 
 
 def failed_report(actuator):
@@ -127,7 +113,8 @@ def test_actuator_fault_detected_reallocated_tracked_and_cleared(
                                     for msg in healthy_loop), \
             f'false actuator failure with fault.force_tolerance {tolerance} N'
     assert wait_until(lambda: abs(truth[-1].velocity[0]) < 0.05, 5, 0.002)
-    request, reply = system.set('hydraulic_plant', fault_values(actuator, mode, magnitude))
+    request, reply = system.set('hydraulic_plant',
+                                fault_values('actuator', actuator, mode, magnitude))
     try:
         report = system.diagnostics.wait(ALLOCATOR, reply, failed_report(actuator),
                                          DETECT_BOUND_NS * 1e-9 + 2 * DIAGNOSTICS_PERIOD_S)
@@ -136,7 +123,7 @@ def test_actuator_fault_detected_reallocated_tracked_and_cleared(
                          if msg.effort[failed] == 0.0 and msg.effort[healthy] != 0.0), None)
         time.sleep(max(0.0, ((detected or request) + SETTLE_NS + PERIOD_NS - now_ns()) * 1e-9))
     finally:
-        removed, _ = system.set('hydraulic_plant', fault_values(actuator, 'none'))
+        removed, _ = system.set('hydraulic_plant', fault_values('actuator', actuator, 'none'))
     time.sleep(0.3)  # the failure is latched: the allocator keeps the actuator out
     latched_end = now_ns()
     system.caught_up(latched_end)

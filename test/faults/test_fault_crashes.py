@@ -9,7 +9,8 @@ of the kill when the node is on the loop path, and the downstream watchdogs publ
 safe outputs; after the restart, the time until the loop is closed again (the actuators push
 again: Python start-up and discovery, not the control system's doing) and from there until
 the tracking is back within 20 mrad for half a second, which must be within 2 s (5 s for the
-plant, which comes back as a new joint at rest at its initial angle).
+plant, which comes back as a new joint at rest at its initial angle); the controller's PID
+integral stays held while the actuation is gone, and no actuator is latched as failed.
 """
 
 import os
@@ -26,6 +27,7 @@ from fault_support import (
     INPUT_TIMEOUT_NS,
     is_level,
     latched_failures,
+    max_pid_integral,
     ms,
     NODES,
     now_ns,
@@ -34,9 +36,8 @@ from fault_support import (
     safe_outputs,
     SAFE_TORQUE,
     since,
-    SINE,
+    sine_system,
     stamp,
-    System,
     TABLE,
     tracking_errors,
     wait_tracking,
@@ -44,13 +45,12 @@ from fault_support import (
     zero_torque_from,
 )
 import pytest
-from ros_helpers import next_domain_id, wait_until
+from ros_helpers import wait_until
 
 pytestmark = pytest.mark.ros
 
 DEAD_S = 1.0
-TORQUE_LIMIT = 40.0  # N m: joint_controller torque_limit (config/dualjoint.yaml)
-WOUND_UP = 10.0  # N m: the sine needs at most 2 N m; far more while nothing moves is wind-up
+WOUND_UP = 10.0  # N m: the sine needs at most 2 N m of torque; a larger integral is wind-up
 # Tracking back = within 20 mrad (10 % of the amplitude) for 0.5 s, outside machine stalls:
 # the normal envelope on the loaded test machine reaches 16 mrad.
 BACK_BOUND = 20e-3
@@ -78,15 +78,9 @@ ORDER = ('sensor_fusion', 'joint_controller', 'force_allocator', 'reference_gene
 
 @pytest.fixture(scope='module')
 def system(tmp_path_factory):
-    running = System(tmp_path_factory.mktemp('crashes'), next_domain_id(),
-                     {'reference_generator': SINE},
-                     topics=('truth', 'actuators', 'joint', 'effort', 'force', 'reference'))
-    try:
-        running.wait_all_ok()
-        time.sleep(1.5)
+    with sine_system(tmp_path_factory.mktemp('crashes'),
+                     ('truth', 'actuators', 'joint', 'effort', 'force', 'reference')) as running:
         yield running
-    finally:
-        running.close()
 
 
 def first_output_after(system, name, after_ns):
@@ -147,11 +141,10 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     judged = max(back_up, first_output) if name == 'reference_generator' else back_up
     errors, _ = clean_errors(system, tracking_errors(system, judged, settled), judged, settled)
     back = back_within(errors, judged, BACK_BOUND)
-    # The controller's torque while the node was dead (its answers, not safe outputs): with
-    # the allocator or the plant gone, nothing tells it that its torque is not applied.
-    outage_torque = max((abs(msg.effort[0]) for msg in in_window(
-        system['effort'], killed + INPUT_TIMEOUT_NS + WATCHDOG_PERIOD_NS, restarted)),
-        default=0.0)
+    # The controller's PID integral while the node was dead (its diagnostics): with the
+    # allocator or the plant's actuation gone, the measured torque misses the command and the
+    # integral must be held (anti-windup on the applied torque), not wound up.
+    outage_integral = max_pid_integral(system, killed + INPUT_TIMEOUT_NS, restarted)
     bins = [error_stats(tracking_errors(system, back_up + k * 500_000_000,
                                         back_up + (k + 1) * 500_000_000))[1] for k in range(5)]
     latched = latched_failures(system, back_up, settled)
@@ -165,8 +158,8 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
           f'kill; ERROR from {sorted(k for k, v in errors_seen.items() if v)}; first output '
           f'{since(first_output, restarted)} and loop closed {since(back_up, restarted)} after '
           f'the restart, tracking within '
-          f'{1e3 * BACK_BOUND:.0f} mrad {since(back, judged)} after that; controller torque '
-          f'while it was dead up to {outage_torque:.1f} N m; longest plant stall '
+          f'{1e3 * BACK_BOUND:.0f} mrad {since(back, judged)} after that; PID integral '
+          f'while it was dead up to {outage_integral:.2f} N m; longest plant stall '
           f'{ms(plant_stall):.1f} ms; allocator latched {latched}; max error per 0.5 s after '
           f'the node was back: {", ".join(f"{1e3 * b:.0f}" for b in bins)} mrad')
     TABLE.add(f'kill -9 {name}', all(survivors.values()) and alive and back is not None,
@@ -192,23 +185,12 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     if name != 'force_allocator':
         assert safe_outputs_seen['force'] is not None
         assert safe_outputs_seen['force'] - killed <= SAFE_BOUND_NS
-    late = back is None or back - judged > back_bound
-    bugs = []
-    if outage_torque >= WOUND_UP:
-        bugs.append(
-            f'BUG (joint_controller): while {name} was dead the controller kept integrating '
-            f'the growing error and commanded up to {outage_torque:.1f} N m (the limit is '
-            f'{TORQUE_LIMIT:g}); the wound-up torque came in when {name} returned')
-    if latched:
-        bugs.append(
-            f'BUG (force_allocator): after {name} came back the fault detection declared '
-            f'{latched} failed (latched): the measured forces missed the commands during the '
-            'restart transient')
     assert lost == 0
-    if late:
-        # Known defect, issue 6 left open: recovery after a restart is not reliable yet (the
-        # bugs named below when they were seen).  The safety checks above stay strict.
-        pytest.xfail('; '.join(bugs + [f'tracking back {since(back, judged)} after the '
-                                       f'restart, not within {back_bound * 1e-9:g} s']))
+    assert outage_integral < WOUND_UP, \
+        f'the PID integral wound up to {outage_integral:.1f} N m while {name} was dead'
+    assert latched == [], f'after {name} came back the allocator latched {latched} as failed'
+    assert back is not None, 'tracking never came back'
+    assert back - judged <= back_bound, f'tracking back only {since(back, judged)} after the ' \
+        f'loop closed, not within {back_bound * 1e-9:g} s'
     assert wait_until(lambda: system.diagnostics.all_ok(), 3 * DIAGNOSTICS_PERIOD_S), {
         n: system.diagnostics.latest[f'/{n}'][3] for n in NODES}

@@ -25,15 +25,16 @@ from fault_support import (
     DIAGNOSTICS_PERIOD_S,
     error_stats,
     finite_everywhere,
-    in_window,
     INPUT_TIMEOUT_NS,
     latched_failures,
+    max_pid_integral,
     max_torque,
     ms,
     now_ns,
     probe_missed,
     since,
     SINE,
+    sine_system,
     stamp,
     System,
     TABLE,
@@ -53,8 +54,7 @@ PERIOD_NS = 2_000_000_000
 SETTLE_S = 0.3
 RMS_BOUND = 15e-3
 MAX_BOUND = 50e-3
-TORQUE_LIMIT = 40.0  # N m: joint_controller torque_limit (config/dualjoint.yaml)
-WOUND_UP = 10.0  # N m: the sine needs at most 2 N m; far more while nothing moves is wind-up
+WOUND_UP = 10.0  # N m: the sine needs at most 2 N m of torque; a larger integral is wind-up
 # Measured grid, and the settings claimed (and asserted) stable.  The PID's phase margin is
 # 68 deg at its 15 rad/s crossover with the 50 Hz actuator lag (README, design report): a
 # pure delay of 79 ms uses it all, so 40 ms (34 deg) should be stable and 80 ms not.  A lost
@@ -69,15 +69,9 @@ DELAY_STABLE = (0.002, 0.005, 0.010, 0.020, 0.040)
 
 @pytest.fixture(scope='module')
 def system(tmp_path_factory):
-    running = System(tmp_path_factory.mktemp('link_faults'), next_domain_id(),
-                     {'reference_generator': SINE},
-                     topics=('truth', 'actuators', 'force', 'effort', 'reference'))
-    try:
-        running.wait_all_ok()
-        time.sleep(1.5)
+    with sine_system(tmp_path_factory.mktemp('link_faults'),
+                     ('truth', 'actuators', 'force', 'effort', 'reference')) as running:
         yield running
-    finally:
-        running.close()
 
 
 def measure(system, values, restore):
@@ -182,17 +176,13 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
         restored, _ = system.set('hydraulic_plant', {'link.drop_fraction': 0.0})
     safe = zero_torque_from(system, request, end)
     drift = error_stats(tracking_errors(system, request, end))[1]
-    outage_torque = max((abs(msg.effort[0]) for msg in in_window(system['effort'], request,
-                                                                  end)), default=0.0)
+    outage_integral = max_pid_integral(system, request + INPUT_TIMEOUT_NS, end)
     time.sleep(2.0)
     waited = now_ns()
     system.caught_up(waited)
     by_itself = back_within(tracking_errors(system, restored, waited), restored, 10e-3)
     latched = latched_failures(system, restored, waited)
     resumed = restored
-    if by_itself is None and latched:
-        # The allocator took the centred valves for failed actuators: the operator's reset.
-        resumed, _ = system.trigger(CLEAR_SERVICE)
     time.sleep(3.0)
     settled = now_ns()
     system.caught_up(settled)
@@ -211,17 +201,12 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
           f'{since(report[0] if report else None, request)} after it; drifted '
           f'{1e3 * drift:.1f} mrad; after restoring: back by itself within 2 s '
           f'{since(by_itself, restored)}, allocator latched {latched}; back within 10 mrad '
-          f'{since(back, resumed)} after '
-          f'{"the clear service" if resumed != restored else "restoring"}, max error after '
-          f'{1e3 * after:.1f} mrad, peak torque {kick:.2f} N m; controller torque during the '
-          f'outage up to {outage_torque:.1f} N m')
-    if resumed != restored:
-        recovery = (f'never by itself; {ms(back - resumed):.0f} after clear_actuator_faults'
-                    if back else 'never')
-    else:
-        recovery = ms(back - restored) if back else 'never'
+          f'{since(back, resumed)} after restoring, max error after '
+          f'{1e3 * after:.1f} mrad, peak torque {kick:.2f} N m; PID integral during the '
+          f'outage up to {outage_integral:.2f} N m')
     TABLE.add('link loss 1.0 (total)', alive and safe is not None and back is not None
-              and resumed == restored, ms(safe - request) if safe else 'never', recovery,
+              and by_itself is not None, ms(safe - request) if safe else 'never',
+              ms(back - restored) if back else 'never',
               lost, f'plant ERROR "valves centred"; drift {1e3 * drift:.0f} mrad'
               + ('; allocator latched both actuators failed' if 'both' in latched else ''))
 
@@ -233,24 +218,12 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
     assert safe - reply <= INPUT_TIMEOUT_NS + 20_000_000, ms(safe - reply)
     assert report is not None and report_delay <= INPUT_TIMEOUT_NS + 1.5e9, report_delay
     assert lost == 0
-    bugs = []
-    if by_itself is None and latched:
-        bugs.append(
-            'BUG (force_allocator): during the total loss the plant centred its valves and '
-            'measured 0 N while the allocator kept commanding forces; its fault detection '
-            f'declared {latched} failed and latched it, so after the link came back it sent '
-            '0 N until ~/clear_actuator_faults was called: the loop does not recover by itself')
-    # No integrator wind-up: while the plant ignored it, the controller kept integrating the
-    # growing error; on resuming, the joint must not overshoot beyond where it had drifted,
-    # and the tracking must come back.
-    if outage_torque >= WOUND_UP and (after > drift + 5e-3 or back is None):
-        bugs.append(
-            'BUG (joint_controller): while the plant ignored its commands the controller '
-            f'integrated the error up to {outage_torque:.1f} N m (limit {TORQUE_LIMIT:g}, the '
-            f'sine needs 2); on resuming: max error {1e3 * after:.0f} mrad against '
-            f'{1e3 * drift:.0f} mrad drifted, tracking back {since(back, resumed)}')
-    if bugs:
-        pytest.xfail('; '.join(bugs))
+    # Both forces missing at once is a common cause (no actuator latched), and the controller
+    # held its integral while the plant ignored it (the sine needs 2 N m): the loop comes back
+    # by itself, without overshooting beyond where the joint had drifted.
+    assert latched == [], f'the allocator latched {latched} as failed'
+    assert outage_integral < WOUND_UP, f'PID integral wound up to {outage_integral:.1f} N m'
+    assert by_itself is not None, 'the loop did not recover by itself within 2 s'
     assert back is not None, 'tracking did not come back'
     assert after <= drift + 5e-3, (after, drift)
     assert ok_report is not None

@@ -28,6 +28,7 @@ from fault_support import (
     clean_errors,
     DIAGNOSTICS_PERIOD_S,
     error_stats,
+    fault_values,
     finite_everywhere,
     first_mode,
     fusion_modes,
@@ -40,11 +41,10 @@ from fault_support import (
     ms,
     NODES,
     now_ns,
-    plant_stamps,
     probe_missed,
     samples_between,
     since,
-    SINE,
+    sine_system,
     stamp,
     System,
     TABLE,
@@ -82,9 +82,9 @@ MIN_CLEAN = 50  # samples outside stalls needed for a verdict on the tracking
 # loaded machine the depth-1 topics make it skip late samples, which are then not counted.
 # When: 'moving' = whenever |gamma_dot| > 0.5 rad/s; 'healthy selected' / 'faulty selected' =
 # moving fast away from gamma = psi / 2, on the side where the paper's selection rule takes
-# the angle from the healthy / the faulty sensor (rho_1 when gamma > psi / 2).  The fusion's
-# documented limit is a slow drift of the selected sensor, which drags the fused history
-# along and may be blamed on the healthy one: the lag is injected both ways.  Hold: how long
+# the angle from the healthy / the faulty sensor (rho_1 when gamma > psi / 2).  A lag of the
+# selected sensor drags the fused history along: without the check of each length against its
+# own rate the healthy one was blamed, so the lag is injected both ways.  Hold: how long
 # the fault stays (s): 1.25 periods of the sine, so that it is cleared half a period away
 # from where it began (a stuck reading agrees again, and starts the recovery count, each time
 # the joint passes the angle it froze at), except the lag, which is visible only while the
@@ -98,10 +98,7 @@ SINGLE_FAULTS = [
     ('stuck', 2, 0.0, 20 + DETECT_SAMPLES, 'moving', 2.5),
     # 5e-3 m of extra noise is 0.12 rad std: each sample disagrees with probability 0.87, five
     # in a row with 0.5: a few attempts (0.2 % chance of more than 40 samples).
-    pytest.param('noise', 1, 5e-3, 40, 'moving', 2.5, marks=pytest.mark.xfail(
-        strict=False, reason='known fusion defect (issue 6 open): a very noisy selected sensor '
-        'drags the prediction, both sensors are blamed and the fusion goes to ERROR instead of '
-        'isolating sensor 1')),
+    ('noise', 1, 5e-3, 40, 'moving', 2.5),
     # NaN: at once.
     ('dropout', 2, 0.0, 1, 'moving', 2.5),
     # A first-order lag of 0.1 s at >= 0.5 rad/s: 2.5 mrad behind (visibly off) after 32 ms,
@@ -113,15 +110,9 @@ SINGLE_FAULTS = [
 
 @pytest.fixture(scope='module')
 def system(tmp_path_factory):
-    running = System(tmp_path_factory.mktemp('sensor_faults'), next_domain_id(),
-                     {'reference_generator': SINE},
-                     topics=('truth', 'actuators', 'joint', 'force', 'reference'))
-    try:
-        running.wait_all_ok()
-        time.sleep(1.5)  # the sine's start transient
+    with sine_system(tmp_path_factory.mktemp('sensor_faults'),
+                     ('truth', 'actuators', 'joint', 'force', 'reference')) as running:
         yield running
-    finally:
-        running.close()
 
 
 @pytest.fixture(scope='module')
@@ -191,22 +182,6 @@ def first_clean_sample(system, sensor, after_ns, run=3):
     return None
 
 
-def fault_values(sensor, mode, magnitude=0.0):
-    """
-    Return the plant parameters injecting (or, with 'none', clearing) a fault.
-
-    The magnitude goes first when injecting and last when clearing: rclpy's SetParameters
-    service applies a request's parameters one at a time, and the plant crashes on a 'lag'
-    mode with the default magnitude 0 (see the report: the plant does not validate its
-    fault parameters before applying them).
-    """
-    mode_value = {f'fault.sensor_{sensor}.mode': mode}
-    magnitude_value = {f'fault.sensor_{sensor}.magnitude': magnitude}
-    if mode == 'none':
-        return {**mode_value, **magnitude_value}
-    return {**magnitude_value, **mode_value}
-
-
 def fusion_samples(system, start_ns, end_ns):
     """Return how many samples the fusion answered (joint/state) stamped in the window."""
     return len(in_window(system['joint'], start_ns, end_ns))
@@ -235,7 +210,8 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
     wait_tracking(system)
     dropped_before = system.diagnostics.dropped_total()
     wait_moving_fast(system, sensor, when)
-    request, reply = system.set('hydraulic_plant', fault_values(sensor, mode, magnitude))
+    request, reply = system.set('hydraulic_plant',
+                                fault_values('sensor', sensor, mode, magnitude))
     try:
         report = system.diagnostics.wait(FUSION, reply, healthy_report(sensor, healthy),
                                          min(hold, 2 * DIAGNOSTICS_PERIOD_S + 1))
@@ -243,7 +219,7 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
         end = now_ns()
         system.caught_up(end)
     finally:
-        clear, _ = system.set('hydraulic_plant', fault_values(sensor, 'none'))
+        clear, _ = system.set('hydraulic_plant', fault_values('sensor', sensor, 'none'))
     onset = first_faulty_sample(system, sensor, request)
     modes = fusion_modes(system, request, end)
     detected = first_mode(modes, request, {f'only_{healthy}'})
@@ -293,32 +269,15 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
               + ('' if when == 'moving' else f' ({when})'),
               alive and detected is not None and recovered is not None and rms <= RMS_BOUND,
               None, ms(recovered - clear) if recovered else 'never', lost,
-              'BUG: fusion ERROR, healthy sensor blamed too ("both off prediction"); loop '
-              'safe, joint coasting' if misblamed else
-              f'MISSED: healthy rho_{healthy} blamed, joint follows the faulty sensor' if wrong
-              else
-              f'detected in {detect_samples} samples; RMS {1e3 * rms:.1f} mrad on one sensor')
+              'fusion ERROR, healthy sensor blamed too; loop safe, joint coasting' if misblamed
+              else f'healthy rho_{healthy} blamed, joint follows the faulty sensor' if wrong
+              else f'detected in {detect_samples} samples; RMS {1e3 * rms:.1f} mrad on one sensor')
 
     assert alive, system.alive()
     assert onset is not None, 'no faulty reading seen: the fault was not injected'
-    if misblamed:
-        assert recovered is not None, 'fusion never resumed after the fault was cleared'
-        pytest.xfail(
-            'BUG (core/sensing.py SensorFaultMonitor): with rho_1 noisy the fusion declared '
-            f'both sensors faulty ("{error_report[3]}") instead of using rho_2: the '
-            'constant-velocity prediction that decides which sensor is wrong is built from '
-            'the fused history, which the noisy samples before the detection have already '
-            'corrupted (seen in about 7 of 15 trials of this injection)')
-    if wrong:
-        gaps = plant_stamps(system, request - 50_000_000, wrong)
-        stall = max((b - a for a, b in zip(gaps, gaps[1:])), default=0)
-        pytest.xfail(
-            f'MISSED DETECTION (core/sensing.py SensorFaultMonitor): the fusion blamed the '
-            f'healthy rho_{healthy} for the {mode} of rho_{sensor} '
-            f'("{wrong_report[3] if wrong_report else ""}") and used the faulty one alone '
-            f'(tracking RMS {1e3 * rms:.0f} mrad).  Its constant-velocity prediction counts '
-            f'samples, not time (longest plant gap before it {ms(stall):.0f} ms), and is '
-            'built from the fused history, which a drifting selected sensor drags along')
+    assert not misblamed, f'fusion ERROR instead of using rho_{healthy}: "{error_report[3]}"'
+    assert not wrong, (f'the fusion blamed the healthy rho_{healthy} for the {mode} of '
+                       f'rho_{sensor}: "{wrong_report[3] if wrong_report else ""}"')
     assert detected is not None, f'fusion never switched to rho_{healthy} alone'
     assert detect_samples <= detect_bound, (detect_samples, detect_bound)
     assert set(after) <= {f'only_{healthy}', '?'}, 'fusion went back to the faulty sensor'
@@ -340,9 +299,6 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
     assert finite_everywhere(in_window(system['joint'], request))
 
 
-@pytest.mark.xfail(strict=False, reason='known defect (issue 6 open): after both sensors drop '
-                   'out the loop reaches its safe state but did not come back within the test '
-                   'window in the last runs; not yet diagnosed')
 def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
     truth = system['truth']
     wait_tracking(system)
@@ -351,7 +307,7 @@ def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
     # once the valves are centred).
     assert wait_until(lambda: abs(truth[-1].velocity[0]) < 0.05
                       and truth[-1].position[0] > 0.9, 5, 0.002)
-    both = {**fault_values(1, 'dropout'), **fault_values(2, 'dropout')}
+    both = {**fault_values('sensor', 1, 'dropout'), **fault_values('sensor', 2, 'dropout')}
     request, reply = system.set('hydraulic_plant', both)
     try:
         errors_seen = {name: system.diagnostics.wait(
@@ -361,8 +317,8 @@ def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
         end = now_ns()
         system.caught_up(end)
     finally:
-        clear, _ = system.set('hydraulic_plant', {**fault_values(1, 'none'),
-                                                  **fault_values(2, 'none')})
+        clear, _ = system.set('hydraulic_plant', {**fault_values('sensor', 1, 'none'),
+                                                  **fault_values('sensor', 2, 'none')})
     onset = min(first_faulty_sample(system, 1, request) or math.inf,
                 first_faulty_sample(system, 2, request) or math.inf)
     published = [stamp(msg) for msg in in_window(system['joint'], onset, end)]

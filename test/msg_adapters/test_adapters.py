@@ -112,7 +112,7 @@ KINDS = {
         (JOINT_NAME,), ('position', 'velocity', 'effort'), ('position', 'velocity', 'effort'),
         ('effort',),
         lambda v: JointReading(v['position'][0], v['velocity'][0],
-                               v['effort'][0] if v['effort'] else 0.0),
+                               v['effort'][0] if v['effort'] else math.nan),  # not measured
         joint_reading_from_msg),
     'effort_command': Kind((JOINT_NAME,), ('effort',), ('effort',), (),
                            lambda v: v['effort'][0], effort_from_msg),
@@ -548,9 +548,9 @@ def test_readers_refuse_single_defects_naming_the_field(kind):
             assert check_against_contract(kind, msg)
             ns, value = read(kind, msg)
             assert ns == expected[0]
-            if kind == 'actuator_state':
+            if kind in ('actuator_state', 'joint_state'):
                 assert all(same(getattr(value, f), getattr(expected[1], f))
-                           for f in ActuatorReading.__slots__)
+                           for f in type(value).__slots__)
             else:
                 assert value == expected[1]
             assert is_safe_output(msg) is (msg.header.frame_id == SAFE_OUTPUT)

@@ -497,10 +497,10 @@ def plant_answers(harness):
     if not node.lockstep:
         harness.tick()
     sample = node.sample_stamp_ns
-    hits, start = node.deadline_hits, len(harness.sent)
+    hits, start = node.timing.hits, len(harness.sent)
     harness.deliver('/actuators/force_command',
                     force_command_to_msg(ForceCommand(12.5, -7.0), sample))
-    assert node.deadline_hits == hits + 1 and node.command == (12.5, -7.0)
+    assert node.timing.hits == hits + 1 and node.command == (12.5, -7.0)
     if not node.lockstep:
         harness.tick()
     states = harness.published('/actuators/state', start)
