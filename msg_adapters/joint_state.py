@@ -43,7 +43,7 @@ def _field(msg, field, order, finite=True):
     values = getattr(msg, field)
     if len(values) != len(order):
         raise MessageError(f'{field} must have {len(order)} values, got {len(values)}')
-    picked = [values[i] for i in order]
+    picked = list(values) if order is _IN_ORDER[len(order)] else [values[i] for i in order]
     if finite:
         for name_index, value in zip(order, picked):
             if not math.isfinite(value):
@@ -53,6 +53,8 @@ def _field(msg, field, order, finite=True):
 
 def _numbers(values, what):
     """Return values as floats, refusing anything that is not a real number."""
+    if all(type(value) is float for value in values):  # the usual case, checked fast
+        return list(values)
     out = []
     for name, value in zip(what, values):
         if isinstance(value, bool) or not isinstance(value, (float, int)):

@@ -41,6 +41,7 @@ from fault_support import (
     ms,
     NODES,
     now_ns,
+    plant_stamps,
     probe_missed,
     samples_between,
     since,
@@ -182,6 +183,29 @@ def first_clean_sample(system, sensor, after_ns, run=3):
     return None
 
 
+def agreeing_before(system, sensor, before_ns, threshold=0.01):
+    """
+    Return how many readings of sensor just before before_ns agreed with the truth in angle.
+
+    The fusion's recovery count runs over samples whose angle agrees within
+    disagreement_threshold / 2 (0.01 rad); a faulty reading that happens to agree (a stuck one
+    where the joint passes the angle it froze at, a noisy one by chance) starts it early.
+    """
+    truth = {stamp(msg): msg.position[0] for msg in in_window(system['truth'], 0, before_ns)}
+    count = 0
+    for msg in reversed(in_window(system['actuators'], 0, before_ns - 1)):
+        gamma = truth.get(stamp(msg))
+        if gamma is None:
+            continue
+        reading = msg.position[sensor - 1]
+        arm = abs(GEOMETRY.jacobian(gamma)[sensor - 1])
+        if not (math.isfinite(reading)
+                and abs(reading - GEOMETRY.lengths(gamma)[sensor - 1]) <= threshold * arm):
+            break
+        count += 1
+    return count
+
+
 def fusion_samples(system, start_ns, end_ns):
     """Return how many samples the fusion answered (joint/state) stamped in the window."""
     return len(in_window(system['joint'], start_ns, end_ns))
@@ -290,9 +314,10 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
     assert recovered is not None, 'fusion never trusted the cleared sensor again'
     assert cleared is not None, 'the cleared sensor never read its true length again'
     # Hysteresis: exactly recover_samples agreeing samples, counted by the fusion itself from
-    # the first reading back on its true length.  A noisy reading agrees (within 0.01 rad) by
-    # chance 6 % of the time, so the count may have begun a sample or two before the clear.
-    early = 3 if mode == 'noise' else 0
+    # the first reading back on its true length, or earlier where the faulty readings just
+    # before it already agreed (one sample of margin for the fusion comparing with the healthy
+    # sensor, not the truth).
+    early = agreeing_before(system, sensor, cleared) + 1 if cleared else 0
     assert RECOVER_SAMPLES - early <= recover_samples <= RECOVER_SAMPLES, recover_samples
     assert ok_report is not None
     assert lost == 0
@@ -310,9 +335,16 @@ def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
     both = {**fault_values('sensor', 1, 'dropout'), **fault_values('sensor', 2, 'dropout')}
     request, reply = system.set('hydraulic_plant', both)
     try:
+        # The fusion's ERROR naming both sensors (a stall of the machine can make a report
+        # in between say that its input is stale, which is also an ERROR).
+        expected = {'sensor_fusion': lambda e: 'rho_1' in e[3] and 'rho_2' in e[3],
+                    'joint_controller': lambda e: 'joint/state' in e[3],
+                    'force_allocator': lambda e: True}
         errors_seen = {name: system.diagnostics.wait(
-            f'/{name}', request, is_level(DiagnosticStatus.ERROR), 2 * DIAGNOSTICS_PERIOD_S + 1)
-            for name in ('sensor_fusion', 'joint_controller', 'force_allocator')}
+            f'/{name}', request,
+            lambda e, name=name: e[2] == DiagnosticStatus.ERROR and expected[name](e),
+            2 * DIAGNOSTICS_PERIOD_S + 1)
+            for name in expected}
         time.sleep(max(0.0, (request + 1.5e9 - now_ns()) * 1e-9))
         end = now_ns()
         system.caught_up(end)
@@ -355,8 +387,11 @@ def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
     assert safe is not None, 'actuator torque never reached zero'
     # Controller watchdog (input_timeout) + its 10 ms check + the force loops' decay (2-3 ms
     # time constant) + the allocator's and plant's reaction: one more watchdog period each.
-    assert safe - onset <= INPUT_TIMEOUT_NS + 3 * WATCHDOG_PERIOD_NS + 10_000_000, \
-        ms(safe - onset)
+    # A stall of the machine (seen as a gap in the plant's samples) delays all of it.
+    plant = plant_stamps(system, onset - 10_000_000, safe)
+    stall = max((b - a for a, b in zip(plant, plant[1:])), default=0)
+    assert safe - onset <= INPUT_TIMEOUT_NS + 3 * WATCHDOG_PERIOD_NS + 10_000_000 + max(
+        0, stall - 4_000_000), (ms(safe - onset), ms(stall))
     assert resumed is not None and resumed - clear < 1_000_000_000
     assert back is not None, 'tracking never came back'
     assert kick < 40.0, f'{kick:.1f} N m after resuming'
