@@ -48,6 +48,10 @@ def _count(name, value, minimum):
 
 def _check_step_inputs(force_command, piston_velocity, dt):
     """Validate the arguments of a step() call and return them as floats."""
+    if (type(force_command) is float and type(piston_velocity) is float and type(dt) is float
+            and math.isfinite(force_command) and math.isfinite(piston_velocity)
+            and math.isfinite(dt) and dt >= 0.0):
+        return force_command, piston_velocity, dt  # the usual case, checked fast
     force_command = finite_number('force_command', force_command, HydraulicsError)
     piston_velocity = finite_number('piston_velocity', piston_velocity, HydraulicsError)
     dt = at_least('dt', dt, 0.0, HydraulicsError, ' s')
