@@ -19,7 +19,7 @@ collapsed actuator would look healthy again, so recovery is an operator's decisi
 
 import math
 
-from dualjoint_ros.core.validation import positive_number
+from dualjoint_ros.core.validation import integer_at_least, positive_number
 
 __all__ = ['ActuatorHealthMonitor', 'HealthError', 'MAX_GAP_S']
 
@@ -42,10 +42,7 @@ class ActuatorHealthMonitor:
         self.absolute_n = positive_number('absolute_n', absolute_n, HealthError, ' N')
         self.settle_s = positive_number('settle_s', settle_s, HealthError, ' s')
         self.relative = positive_number('relative', relative, HealthError)
-        if isinstance(detect_samples, bool) or not isinstance(detect_samples, int) or \
-                detect_samples < 1:
-            raise HealthError(f'detect_samples must be an integer >= 1, got {detect_samples!r}')
-        self.detect_samples = detect_samples
+        self.detect_samples = integer_at_least('detect_samples', detect_samples, 1, HealthError)
         self._bandwidth = 2.0 * math.pi * positive_number(
             'bandwidth_hz', bandwidth_hz, HealthError, ' Hz')
         self.clear()

@@ -364,13 +364,16 @@ class AppliedTorqueMonitor:
     PID integral must not grow with the error that follows.  The expected torque is the
     command passed through a first-order lag at ``bandwidth_hz`` (the force loops, 50-100 Hz in
     the paper); the torque is not followed once the measurement misses it by more than
-    ``tolerance`` + ``relative`` |expected| (N m) for ``hold_time`` s of consecutive samples.
+    ``tolerance`` + ``relative`` |expected| (N m) for ``hold_time`` s of consecutive samples,
+    and followed again only after ``hold_time`` s of consecutive samples within it (so a
+    command passing through zero, which a missing actuation also 'meets', does not release
+    the integral).
     Defaults **[estimate]**: 2 N m + 30 % for 20 ms (ten samples at 500 Hz), above the 0.5 N
     force noise (about 0.02 N m of torque) and the 2-3 ms lag of the force loops in a step.
     """
 
-    __slots__ = ('tolerance', 'relative', 'hold_time', '_bandwidth', '_expected',
-                 '_missing_for')
+    __slots__ = ('tolerance', 'relative', 'hold_time', 'following', '_bandwidth', '_expected',
+                 '_streak')
 
     def __init__(self, tolerance=2.0, relative=0.3, hold_time=0.02, bandwidth_hz=50.0):
         """Validate the settings (N m, fraction, s, Hz); start as following."""
@@ -383,12 +386,8 @@ class AppliedTorqueMonitor:
     def reset(self):
         """Forget the history: expected torque zero, following."""
         self._expected = 0.0
-        self._missing_for = 0.0
-
-    @property
-    def following(self):
-        """Return True unless the measured torque has missed the expected one for hold_time."""
-        return self._missing_for < self.hold_time
+        self.following = True
+        self._streak = 0.0  # s of consecutive samples disagreeing with ``following``
 
     def update(self, commanded, measured, dt):
         """
@@ -402,10 +401,14 @@ class AppliedTorqueMonitor:
         expected = self._expected
         expected += (1.0 - math.exp(-self._bandwidth * dt)) * (commanded - expected)
         self._expected = expected
-        if abs(measured - expected) > self.tolerance + self.relative * abs(expected):
-            self._missing_for += dt
+        missing = abs(measured - expected) > self.tolerance + self.relative * abs(expected)
+        if missing == self.following:  # this sample argues for a change of state
+            self._streak += dt
+            if self._streak >= self.hold_time:
+                self.following = not missing
+                self._streak = 0.0
         else:
-            self._missing_for = 0.0
+            self._streak = 0.0
         return self.following
 
 

@@ -9,6 +9,8 @@ project estimates (physics.md): the paper does not publish its geometry.
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.validation import finite_number
+
 __all__ = ['Geometry', 'GeometryError']
 
 
@@ -31,11 +33,7 @@ class Geometry:
     def __post_init__(self):
         """Reject non-finite values, non-positive lengths and psi outside (0, pi)."""
         for name in ('psi', 'r', 'k'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise GeometryError(f'geometry.{name} must be a number, got {value!r}')
-            if not math.isfinite(value):
-                raise GeometryError(f'geometry.{name} must be finite, got {value!r}')
+            finite_number(f'geometry.{name}', getattr(self, name), GeometryError)
         if self.r <= 0.0:
             raise GeometryError(f'geometry.r must be > 0 m, got {self.r!r}')
         if self.k <= 0.0:

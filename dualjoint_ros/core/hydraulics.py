@@ -19,7 +19,12 @@ design and test helper, not a per-sample path.
 
 import math
 
-from dualjoint_ros.core.validation import at_least, finite_number, positive_number
+from dualjoint_ros.core.validation import (
+    at_least,
+    finite_number,
+    integer_at_least,
+    positive_number,
+)
 
 __all__ = [
     'FORCE_MODELS',
@@ -38,12 +43,6 @@ _HALF_POWER = 1.0 / math.sqrt(2.0)
 
 class HydraulicsError(ValueError):
     """A force-loop parameter or input violates its constraint."""
-
-
-def _count(name, value, minimum):
-    """Check that value is an integer >= minimum."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise HydraulicsError(f'{name} must be an integer >= {minimum}, got {value!r}')
 
 
 def _check_step_inputs(force_command, piston_velocity, dt):
@@ -306,8 +305,8 @@ def measure_gain(loop_factory, amplitude, frequency_hz, dt=1.0e-4, settle_period
     amplitude = positive_number('amplitude', amplitude, HydraulicsError)
     frequency_hz = positive_number('frequency_hz', frequency_hz, HydraulicsError)
     dt = positive_number('dt', dt, HydraulicsError)
-    _count('settle_periods', settle_periods, 0)
-    _count('measure_periods', measure_periods, 1)
+    integer_at_least('settle_periods', settle_periods, 0, HydraulicsError)
+    integer_at_least('measure_periods', measure_periods, 1, HydraulicsError)
     period = 1.0 / frequency_hz
     per_period = max(int(round(period / dt)), 8)
     h = period / per_period

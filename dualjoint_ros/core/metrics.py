@@ -92,21 +92,52 @@ class LoopTiming:
     """
     Deadline, latency and timer-jitter accounting of a sampling node, in diagnostic windows.
 
-    A sample is a hit when the answer carrying its stamp arrives before the next sample is
-    sent (``hit(latency_s)``), else a miss (``miss()``, when the next sample goes out
-    unanswered).  An answer arriving after that (``late(latency_s)``) stays a miss, but its
-    latency counts in the percentiles.  ``tick(jitter_s)`` takes |actual - nominal period| of
-    one timer tick.  Latency is answer arrival - the time the sample was sent.
+    The node announces each new sample (``sample(stamp_ns)``, then sets ``sent_ns`` when it
+    publishes it) and hands over every answer (``answer(stamp_ns, now_ns)``).  A sample is a
+    hit when the answer carrying its stamp arrives before the next sample, else a miss
+    (``miss()``, counted by the node when the next sample goes out unanswered).  An answer
+    to the sample before the latest stays a miss, but its latency counts in the percentiles.
+    ``tick(jitter_s)`` takes |actual - nominal period| of one timer tick.  Latency is answer
+    arrival - the time the sample was sent.
     """
 
-    __slots__ = ('hits', 'misses', 'latencies', 'jitters')
+    __slots__ = ('hits', 'misses', 'latencies', 'jitters', 'stamp_ns', 'sent_ns', 'answered',
+                 '_previous')
 
     def __init__(self):
-        """Start an empty window."""
+        """Start an empty window, with no sample out."""
         self.hits = 0
         self.misses = 0
         self.latencies = []
         self.jitters = []
+        self.stamp_ns = None  # the latest sample's stamp
+        self.sent_ns = 0  # when it was (last) published
+        self.answered = True
+        self._previous = None  # (stamp, sent_ns) of the sample before it, while unanswered
+
+    def sample(self, stamp_ns):
+        """Take a new sample stamped stamp_ns; the latest one, unanswered, may answer late."""
+        self._previous = None if self.answered else (self.stamp_ns, self.sent_ns)
+        self.stamp_ns = stamp_ns
+        self.answered = False
+
+    def answer(self, stamp_ns, now_ns):
+        """
+        Account an answer carrying stamp_ns that arrived at now_ns (ns).
+
+        Returns True for the first answer to the latest sample (a hit); an answer to the
+        sample before it is recorded late; anything else (a repeat, an unknown stamp) is
+        ignored.
+        """
+        if stamp_ns == self.stamp_ns and not self.answered:
+            self.answered = True
+            self.hit((now_ns - self.sent_ns) * 1e-9)
+            return True
+        previous = self._previous
+        if previous is not None and stamp_ns == previous[0]:
+            self.late((now_ns - previous[1]) * 1e-9)
+            self._previous = None
+        return False
 
     def hit(self, latency_s):
         """Count an answer in time, latency_s after its sample was sent."""

@@ -87,6 +87,13 @@ class Disturbance:
             2.0 * math.pi * self.frequency_hz * (time - self.start_time))
 
 
+def _check_seed(seed):
+    """Return seed if it is an int or None (not a bool), else raise PlantError."""
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise PlantError(f'seed must be an int or None, got {seed!r}')
+    return seed
+
+
 @dataclass(frozen=True, slots=True)
 class SensorFault:
     """
@@ -259,9 +266,7 @@ class JointPlant:
                 raise PlantError('force_loop_factory must return objects with step(), '
                                  f'reset() and force, got {loop!r}')
         self.set_disturbance(Disturbance() if disturbance is None else disturbance)
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-            raise PlantError(f'seed must be an int or None, got {seed!r}')
-        self._seed = seed
+        self._seed = _check_seed(seed)
         self._noise_std = (self.length_noise_std, self.length_noise_std,
                            self.velocity_noise_std, self.velocity_noise_std,
                            self.force_noise_std, self.force_noise_std)
@@ -363,9 +368,7 @@ class JointPlant:
             initial_angle = self.initial_angle
         gamma = self._check_angle('initial_angle', initial_angle)
         gamma_dot = finite_number('initial_velocity', initial_velocity, PlantError)
-        if seed is not None:
-            if isinstance(seed, bool) or not isinstance(seed, int):
-                raise PlantError(f'seed must be an int or None, got {seed!r}')
+        if _check_seed(seed) is not None:
             self._reseed(seed)
         for loop in self.force_loops:
             loop.reset()

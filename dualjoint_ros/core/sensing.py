@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import math
 
 from dualjoint_ros.core.geometry import Geometry
-from dualjoint_ros.core.validation import at_least, positive_number
+from dualjoint_ros.core.validation import at_least, integer_at_least, positive_number
 
 __all__ = [
     'AngleEstimate',
@@ -337,10 +337,8 @@ class SensorFaultMonitor:
                                     SensingError, ' rad')
         min_sensitivity = at_least('min_sensitivity', min_sensitivity, 0.0, SensingError,
                                    ' m/rad')
-        for name, value in (('detect_samples', detect_samples),
-                            ('recover_samples', recover_samples)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise SensingError(f'{name} must be an integer >= 1, got {value!r}')
+        integer_at_least('detect_samples', detect_samples, 1, SensingError)
+        integer_at_least('recover_samples', recover_samples, 1, SensingError)
         self._threshold = threshold
         self._min_sensitivity = min_sensitivity
         self._detect = detect_samples

@@ -10,7 +10,7 @@ Pure Python; the message is only built when the check fails (some checks run eve
 
 import math
 
-__all__ = ['at_least', 'finite_number', 'positive_number']
+__all__ = ['at_least', 'finite_number', 'integer_at_least', 'positive_number']
 
 
 def finite_number(name, value, error, unit=''):
@@ -46,6 +46,13 @@ def at_least(name, value, bound, error, unit='', strict=False):
 def positive_number(name, value, error, unit=''):
     """Return value as a float after checking it is a finite number > 0, else raise error."""
     return at_least(name, value, 0.0, error, unit, strict=True)
+
+
+def integer_at_least(name, value, minimum, error):
+    """Return value after checking it is an integer (not a bool) >= minimum, else raise error."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise error(f'{name} must be an integer >= {minimum}, got {value!r}')
+    return value
 
 
 def _bound(bound, unit, strict):

@@ -162,10 +162,6 @@ class HydraulicPlantNode(DualJointNode):
         self.period = 1.0 / self.params['rate_hz']
         self.command = (0.0, 0.0)
         self.command_input = self.make_watchdog()
-        self.sample_stamp_ns = None
-        self.sent_ns = 0
-        self.answered = True
-        self.previous = None  # (stamp, sent_ns) of the previous sample, a miss not yet answered
         self.last_tick_ns = None
         self.timing = LoopTiming()
         self.link_random = random.Random(self.params['seed'])
@@ -247,15 +243,8 @@ class HydraulicPlantNode(DualJointNode):
         self.command = (max(-limit, min(limit, command.force_1)),
                         max(-limit, min(limit, command.force_2)))
         self.command_input.arrived(now)
-        if safe:
+        if safe or not self.timing.answer(stamp, now):
             return
-        if stamp != self.sample_stamp_ns or self.answered:
-            if self.previous is not None and stamp == self.previous[0]:
-                self.timing.late((now - self.previous[1]) * 1e-9)
-                self.previous = None
-            return
-        self.answered = True
-        self.timing.hit((now - self.sent_ns) * 1e-9)
         if self.lockstep:
             self.started = True
             self.sim_ns += self.period_ns
@@ -271,23 +260,23 @@ class HydraulicPlantNode(DualJointNode):
             elapsed = min(max(elapsed, 0.0), MAX_CATCH_UP)
         self.last_tick_ns = now
         self._release_delayed(now)
-        if not self.answered:
+        if not self.timing.answered:
             self.timing.miss()
         self.step(elapsed, now)
 
     def on_lockstep_check(self):
         """Lockstep: re-send the first sample until the loop answers; report a stalled loop."""
-        if self.answered:
+        if self.timing.answered:
             return
         if not self.started:
-            self._publish_sample(self.plant.last_sample, self.sample_stamp_ns)
+            self._publish_sample(self.plant.last_sample, self.timing.stamp_ns)
             return
-        waited = (self.now_ns() - self.sent_ns) * 1e-9
+        waited = (self.now_ns() - self.timing.sent_ns) * 1e-9
         if waited > self.params['lockstep_timeout']:
             self.lockstep_timeouts += 1
             self.timing.miss()
             self.get_logger().warning(
-                f'lockstep: no force command for sample {self.sample_stamp_ns} ns after '
+                f'lockstep: no force command for sample {self.timing.stamp_ns} ns after '
                 f'{waited:.2f} s; advancing without it (the run is no longer deterministic)',
                 throttle_duration_sec=LOG_THROTTLE)
             self.sim_ns += self.period_ns
@@ -299,15 +288,13 @@ class HydraulicPlantNode(DualJointNode):
         sample = self.plant.advance(command[0], command[1], elapsed) if elapsed > 0.0 \
             else self.plant.last_sample
         self.cycles += 1
-        self.previous = None if self.answered else (self.sample_stamp_ns, self.sent_ns)
-        self.sample_stamp_ns = stamp_ns
-        self.answered = False
+        self.timing.sample(stamp_ns)
         self._publish_sample(sample, stamp_ns)
 
     def _publish_sample(self, sample, stamp_ns):
         if self.lockstep:
             self.clock_publisher.publish(Clock(clock=stamp_from_ns(stamp_ns)))
-        self.sent_ns = self.now_ns()
+        self.timing.sent_ns = self.now_ns()
         dropout = not (math.isfinite(sample.measured_rho_1)
                        and math.isfinite(sample.measured_rho_2))
         self.publish(self.state_publisher, actuator_reading_to_msg, ActuatorReading(

@@ -2,12 +2,13 @@
 joint_controller node: PD, robust-servomechanism PID (eq. 17) or H-infinity lead (eq. 22).
 
 joint/state (+ the latest joint/reference) -> joint/effort_command, computed on arrival of each
-joint/state, stamped with that sample's stamp.  The reference is evaluated at the sample's
-stamp from the latest joint/reference preview (exact at its grid points, extrapolated with
-velocity and acceleration between them), so the reference rate adds no lag.
-Watchdog: a stale joint/state or joint/reference gives zero torque (ERROR on /diagnostics),
-published as a safe output (header.frame_id ``safe_output``, stamped now: it answers no sample);
-fresh input resets the controller state and control resumes.
+joint/state, stamped with that sample's stamp. The reference is evaluated at the sample's stamp
+from the latest joint/reference preview (exact at its grid points, extrapolated with velocity
+and acceleration between them), so the reference rate adds no lag. The PID integral is held
+while the torque measured in joint/state misses the command (AppliedTorqueMonitor: force limits,
+a dead allocator, centred valves). Watchdog: a stale joint/state or joint/reference gives zero
+torque (ERROR on /diagnostics), published as a safe output (header.frame_id ``safe_output``,
+stamped now: it answers no sample); fresh input resets the controller state and control resumes.
 """
 
 import math

@@ -66,10 +66,6 @@ class RingSource(Node):
             raise ParameterError(f'rate_hz must be in [10, 5000] Hz, got {self.rate_hz}')
         self.period = 1.0 / self.rate_hz
         self.sample = _shaped(ACTUATOR_NAMES, position=True, velocity=True, effort=True)
-        self.sample_stamp_ns = None
-        self.sent_ns = 0
-        self.answered = True
-        self.previous = None  # (stamp, sent_ns) of the previous sample, a miss not yet answered
         self.last_tick_ns = None
         self.cycles = 0
         self.timing = LoopTiming()
@@ -95,15 +91,8 @@ class RingSource(Node):
 
     def on_answer(self, msg):
         """Count a deadline hit and the latency of the sample whose stamp the answer carries."""
-        stamp = stamp_to_ns(msg.header.stamp)
-        now = self.now_ns()
-        if stamp != self.sample_stamp_ns or self.answered:
-            if self.previous is not None and stamp == self.previous[0]:
-                self.timing.late((now - self.previous[1]) * 1e-9)
-                self.previous = None
+        if not self.timing.answer(stamp_to_ns(msg.header.stamp), self.now_ns()):
             return
-        self.answered = True
-        self.timing.hit((now - self.sent_ns) * 1e-9)
         if self.lockstep:
             self.tick(self.now_ns())
 
@@ -113,24 +102,23 @@ class RingSource(Node):
         if self.last_tick_ns is not None:
             self.timing.tick(abs((now - self.last_tick_ns) * 1e-9 - self.period))
         self.last_tick_ns = now
-        if not self.answered:
+        if not self.timing.answered:
             self.timing.miss()
         self.tick(now)
 
     def on_lockstep_check(self):
         """Lockstep: a sample unanswered for LOCKSTEP_RESTART s is a miss; send the next one."""
-        if not self.answered and (self.now_ns() - self.sent_ns) * 1e-9 > LOCKSTEP_RESTART:
+        timing = self.timing
+        if not timing.answered and (self.now_ns() - timing.sent_ns) * 1e-9 > LOCKSTEP_RESTART:
             self.timing.miss()
             self.tick(self.now_ns())
 
     def tick(self, stamp_ns):
         """Publish a new sample stamped stamp_ns."""
         self.cycles += 1
-        self.previous = None if self.answered else (self.sample_stamp_ns, self.sent_ns)
-        self.sample_stamp_ns = stamp_ns
-        self.answered = False
+        self.timing.sample(stamp_ns)
         self.sample.header.stamp = stamp_from_ns(stamp_ns)
-        self.sent_ns = self.now_ns()
+        self.timing.sent_ns = self.now_ns()
         self.publisher.publish(self.sample)
 
     def publish_diagnostics(self):

@@ -622,7 +622,13 @@ def test_applied_torque_monitor_follows_a_lagging_actuation():
     # 10 N m expected after the lag against 0 measured: misses from the sample where the
     # expected torque exceeds 2 N m / 0.7; not following once they last 20 ms.
     assert not following and 10 <= samples <= 14
-    assert monitor.update(10.0, 9.5, dt)  # applied again: following at once
+    # Applied again: following after 20 ms of agreeing samples, not at the first one.
+    assert [monitor.update(10.0, 9.5, dt) for _ in range(10)] == [False] * 9 + [True]
+    # A command passing through zero, where nothing applied also agrees, releases nothing.
+    for _ in range(20):
+        monitor.update(10.0, 0.0, dt)
+    assert not monitor.following
+    assert not any(monitor.update(0.0, 0.0, dt) for _ in range(5))
 
 
 def test_applied_torque_monitor_ignores_bad_samples_and_validates():

@@ -150,3 +150,26 @@ def test_loop_timing_window_starts_a_new_window():
     assert window['deadline_misses'] == 2
     assert window['latency_max_ms'] == pytest.approx(1.0)  # the 5 ms of the last window gone
     assert (timing.hits, timing.misses, timing.latencies, timing.jitters) == (0, 0, [], [])
+
+
+def test_loop_timing_matches_answers_to_samples_by_stamp():
+    """A hit, a repeated answer, an unknown stamp, and an answer arriving a sample late."""
+    timing = LoopTiming()
+    timing.sample(1000)
+    timing.sent_ns = 10_000_000
+    assert timing.answer(1000, 10_600_000)  # 0.6 ms: a hit
+    assert not timing.answer(1000, 10_700_000)  # a repeat: ignored
+    timing.sample(2000)
+    timing.sent_ns = 12_000_000
+    assert not timing.answer(999, 12_100_000)  # no such sample: ignored
+    timing.miss()  # the node sends the next sample with 2000 unanswered
+    timing.sample(3000)
+    timing.sent_ns = 14_000_000
+    assert not timing.answer(2000, 14_500_000)  # 2.5 ms after it was sent: late
+    assert not timing.answer(2000, 14_600_000)  # recorded once
+    assert timing.answer(3000, 14_800_000)
+    window = timing.window()
+    assert window['deadline_hit_rate'] == pytest.approx(2.0 / 3.0)
+    assert window['deadline_misses'] == 1
+    assert window['latency_max_ms'] == pytest.approx(2.5)
+    assert window['latency_p50_ms'] == pytest.approx(0.8)

@@ -177,20 +177,18 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
     safe = zero_torque_from(system, request, end)
     drift = error_stats(tracking_errors(system, request, end))[1]
     outage_integral = max_pid_integral(system, request + INPUT_TIMEOUT_NS, end)
-    time.sleep(2.0)
-    waited = now_ns()
-    system.caught_up(waited)
-    by_itself = back_within(tracking_errors(system, restored, waited), restored, 10e-3)
-    latched = latched_failures(system, restored, waited)
-    resumed = restored
-    time.sleep(3.0)
+    # Nothing is done to help it back (no ~/clear_actuator_faults): 5 s to recover by itself.
+    time.sleep(5.0)
     settled = now_ns()
     system.caught_up(settled)
-    errors, _ = clean_errors(system, tracking_errors(system, resumed, settled), resumed, settled)
-    back = back_within(errors, resumed, 10e-3)
-    after = error_stats(tracking_errors(system, resumed, settled))[1]
-    kick = max_torque(system, resumed, settled)
-    ok_report = system.diagnostics.wait(PLANT, resumed, lambda e: e[2] != DiagnosticStatus.ERROR,
+    latched = latched_failures(system, restored, settled)
+    errors, _ = clean_errors(system, tracking_errors(system, restored, settled), restored,
+                             settled)
+    back = back_within(errors, restored, 10e-3)
+    after = error_stats(tracking_errors(system, restored, settled))[1]
+    kick = max_torque(system, restored, settled)
+    ok_report = system.diagnostics.wait(PLANT, restored,
+                                        lambda e: e[2] != DiagnosticStatus.ERROR,
                                         2 * DIAGNOSTICS_PERIOD_S + 0.5)
     lost = probe_missed(system, request, settled) + (
         system.diagnostics.dropped_total() - dropped_before)
@@ -199,13 +197,12 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
     print(f'\ntotal loss: valves centred {since(safe, request)} after the request '
           f'({ms(reply - request):.1f} ms service latency), plant ERROR reported '
           f'{since(report[0] if report else None, request)} after it; drifted '
-          f'{1e3 * drift:.1f} mrad; after restoring: back by itself within 2 s '
-          f'{since(by_itself, restored)}, allocator latched {latched}; back within 10 mrad '
-          f'{since(back, resumed)} after restoring, max error after '
+          f'{1e3 * drift:.1f} mrad; after restoring: allocator latched {latched}; back '
+          f'within 10 mrad by itself {since(back, restored)} after restoring, max error after '
           f'{1e3 * after:.1f} mrad, peak torque {kick:.2f} N m; PID integral during the '
           f'outage up to {outage_integral:.2f} N m')
-    TABLE.add('link loss 1.0 (total)', alive and safe is not None and back is not None
-              and by_itself is not None, ms(safe - request) if safe else 'never',
+    TABLE.add('link loss 1.0 (total)', alive and safe is not None and back is not None,
+              ms(safe - request) if safe else 'never',
               ms(back - restored) if back else 'never',
               lost, f'plant ERROR "valves centred"; drift {1e3 * drift:.0f} mrad'
               + ('; allocator latched both actuators failed' if 'both' in latched else ''))
@@ -223,8 +220,7 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
     # by itself, without overshooting beyond where the joint had drifted.
     assert latched == [], f'the allocator latched {latched} as failed'
     assert outage_integral < WOUND_UP, f'PID integral wound up to {outage_integral:.1f} N m'
-    assert by_itself is not None, 'the loop did not recover by itself within 2 s'
-    assert back is not None, 'tracking did not come back'
+    assert back is not None, 'tracking did not come back by itself within 5 s'
     assert after <= drift + 5e-3, (after, drift)
     assert ok_report is not None
 

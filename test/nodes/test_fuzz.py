@@ -496,7 +496,7 @@ def plant_answers(harness):
     node = harness.node
     if not node.lockstep:
         harness.tick()
-    sample = node.sample_stamp_ns
+    sample = node.timing.stamp_ns
     hits, start = node.timing.hits, len(harness.sent)
     harness.deliver('/actuators/force_command',
                     force_command_to_msg(ForceCommand(12.5, -7.0), sample))
@@ -514,7 +514,7 @@ def test_plant_force_command_fuzzed(harness_of, lockstep):
     from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
 
     def build():
-        return plant_harness(harness_of(HydraulicPlantNode, lambda n: (n.sample_stamp_ns,),
+        return plant_harness(harness_of(HydraulicPlantNode, lambda n: (n.timing.stamp_ns,),
                                         input_timeout=10.0, lockstep=lockstep))
     topics = fuzz_callbacks(build, plant_answers, 60 if lockstep else 120)
     assert topics == {'/actuators/force_command'}

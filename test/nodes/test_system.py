@@ -220,14 +220,17 @@ def test_second_namespaced_instance_runs_without_crosstalk(processes, domain_id)
         assert wait_until(lambda: all_ok(diagnostics) and all_ok(diagnostics, '/joint2'), 60)
         first = probe.collect(JointState, '/joint/true_state', RECORD_QOS)
         second = probe.collect(JointState, '/joint2/joint/true_state', RECORD_QOS)
+        assert wait_until(lambda: first and second, 30), 'the probe hears no true_state'
         results = probe.set_parameters('/joint2/reference_generator',
                                        {'profile': 'step', 'amplitude': 0.2})
         assert all(result.successful for result in results), results
         moved = wait_until(
             lambda: abs(joint_reading_from_msg(second[-1]).gamma - 0.985) < 5e-3, 20)
         assert moved, joint_reading_from_msg(second[-1]).gamma
+        # Crosstalk would step the first joint by 0.2 rad too; holding, it stays within the
+        # timing noise of ten processes on two cores (seen up to 2.2 mrad).
         still = [abs(joint_reading_from_msg(msg).gamma - 0.785) for msg in first[-2000:]]
-        assert max(still) < 2e-3, f'first joint moved by {1e3 * max(still):.2f} mrad'
+        assert max(still) < 10e-3, f'first joint moved by {1e3 * max(still):.2f} mrad'
         assert probe.get_parameters('/reference_generator', ['profile']) == {'profile': 'hold'}
     finally:
         probe.close()
