@@ -153,8 +153,7 @@ class JointControllerNode(DualJointNode):
     def answer(self, stamp, reading):
         """Run the control law for one sample and publish its torque with the sample's stamp."""
         now = self.now_ns()
-        if self.reference is None or (
-                not self.sim_time and self.reference_input.check(now)):
+        if not self.sim_time and self.reference_input.check(now):
             self._go_safe(now)
             return
         if self.safe:
