@@ -39,6 +39,14 @@ from msg_adapters import diagnostic_array, diagnostic_status, MessageError
 LOOP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE)
+# The plant's sample publishers keep the last SAMPLE_HISTORY samples for resending: with a
+# history of one, a sample a reader lost in transport (seen once under load) is replaced by
+# the next before it can be resent.  Readers keep depth 1; a resent sample reaching a node
+# after a newer one is answered with its own (old) stamp, which the plant ignores.
+SAMPLE_HISTORY = 10
+SAMPLE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_HISTORY,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS_QOS = 10
 DIAGNOSTICS_PERIOD = 1.0
 LOG_THROTTLE = 2.0

@@ -45,8 +45,8 @@ from dualjoint_ros.nodes.base import (
     GEOMETRY_PARAMS,
     INPUT_TIMEOUT,
     LOG_THROTTLE,
-    LOOP_QOS,
     run,
+    SAMPLE_QOS,
 )
 from msg_adapters import (
     actuator_reading_to_msg,
@@ -167,8 +167,8 @@ class HydraulicPlantNode(DualJointNode):
         self.link_random = random.Random(self.params['seed'])
         self.link_dropped = 0
         self.delayed = deque()
-        self.state_publisher = self.create_publisher(JointState, 'actuators/state', LOOP_QOS)
-        self.truth_publisher = self.create_publisher(JointState, 'joint/true_state', LOOP_QOS)
+        self.state_publisher = self.create_publisher(JointState, 'actuators/state', SAMPLE_QOS)
+        self.truth_publisher = self.create_publisher(JointState, 'joint/true_state', SAMPLE_QOS)
         self.subscribe(JointState, 'actuators/force_command', self.on_force_command)
         self.lockstep = self.params['lockstep']
         if self.lockstep:

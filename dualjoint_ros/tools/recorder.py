@@ -9,7 +9,8 @@ message definitions and type hashes, for ``ros2 bag info``/``play`` and Foxglove
 come from the fixed table TOPICS (no graph introspection).  Topic names are relative to the
 node namespace: ``--ros-args -r __ns:=/joint2`` records the second joint.  The subscriptions
 keep the publishers' reliability with a queue of RECORD_DEPTH samples, so a pause of the
-recorder drops nothing; the bag's offered QoS is the publishers' (LOOP_QOS, depth 1).
+recorder drops nothing; the bag's offered QoS is the publishers' (LOOP_QOS, depth 1;
+SAMPLE_QOS, depth 10, for the plant's actuators/state and joint/true_state).
 
 Crash safety.  Every ``--flush-period`` s (and whenever a 1 MiB chunk fills) the recorder
 closes the current MCAP chunk and writes it to the file, followed by an MCAP end (Data End
@@ -60,7 +61,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 import yaml
 
-from dualjoint_ros.nodes.base import DIAGNOSTICS_QOS, LOOP_QOS
+from dualjoint_ros.nodes.base import DIAGNOSTICS_QOS, LOOP_QOS, SAMPLE_QOS
 
 BAG_VERSION = 8  # rosbag2 metadata version of Jazzy's ros2 bag
 ROS_DISTRO = 'jazzy'
@@ -106,11 +107,11 @@ _CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                     durability=DurabilityPolicy.VOLATILE)
 # The project's topics (names relative to the node namespace unless absolute).
 TOPICS = {
-    'actuators/state': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
+    'actuators/state': TopicSpec('sensor_msgs/msg/JointState', JointState, SAMPLE_QOS),
     'joint/state': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
     'joint/effort_command': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
     'actuators/force_command': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
-    'joint/true_state': TopicSpec('sensor_msgs/msg/JointState', JointState, LOOP_QOS),
+    'joint/true_state': TopicSpec('sensor_msgs/msg/JointState', JointState, SAMPLE_QOS),
     'joint/reference': TopicSpec('trajectory_msgs/msg/JointTrajectory', JointTrajectory,
                                  LOOP_QOS),
     '/diagnostics': TopicSpec('diagnostic_msgs/msg/DiagnosticArray', DiagnosticArray,
