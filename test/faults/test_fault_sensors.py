@@ -164,6 +164,20 @@ def first_faulty_sample(system, sensor, after_ns):
     return None
 
 
+def first_visibly_off(system, sensor, after_ns, threshold=0.02):
+    """Return the stamp of the first reading of sensor off its true angle by > threshold rad."""
+    truth = {stamp(msg): msg.position[0] for msg in in_window(system['truth'], after_ns)}
+    for msg in in_window(system['actuators'], after_ns):
+        gamma = truth.get(stamp(msg))
+        if gamma is None:
+            continue
+        reading = msg.position[sensor - 1]
+        arm = abs(GEOMETRY.jacobian(gamma)[sensor - 1])
+        if abs(reading - GEOMETRY.lengths(gamma)[sensor - 1]) > threshold * arm:
+            return stamp(msg)
+    return None
+
+
 def first_clean_sample(system, sensor, after_ns, run=3):
     """Return the stamp starting the first run of readings of sensor on its true length."""
     truth = {stamp(msg): msg.position[0] for msg in in_window(system['truth'], after_ns)}
@@ -303,6 +317,12 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
     assert not wrong, (f'the fusion blamed the healthy rho_{healthy} for the {mode} of '
                        f'rho_{sensor}: "{wrong_report[3] if wrong_report else ""}"')
     assert detected is not None, f'fusion never switched to rho_{healthy} alone'
+    if mode == 'lag' and onset is not None:
+        # A lag shows as fast as the joint moves: its bound counts from the first reading
+        # 0.02 rad off (measured), not from a speed assumed at the injection.
+        visible = first_visibly_off(system, sensor, onset)
+        if visible is not None:
+            detect_bound = fusion_samples(system, onset, visible) + DETECT_SAMPLES + 3
     assert detect_samples <= detect_bound, (detect_samples, detect_bound)
     assert set(after) <= {f'only_{healthy}', '?'}, 'fusion went back to the faulty sensor'
     if hold >= 2 * DIAGNOSTICS_PERIOD_S:  # a shorter fault may fall between two 1 Hz reports
