@@ -150,31 +150,30 @@ def wait_moving_fast(system, sensor, when, timeout=6.0):
     assert wait_until(ready, timeout, 0.002)
 
 
-def first_faulty_sample(system, sensor, after_ns):
-    """Return the stamp of the first reading of sensor off its true length (or NaN)."""
+def readings_with_truth(system, sensor, after_ns):
+    """Yield (stamp, reading of sensor, true gamma) for the samples after after_ns."""
     truth = {stamp(msg): msg.position[0] for msg in in_window(system['truth'], after_ns)}
     for msg in in_window(system['actuators'], after_ns):
         gamma = truth.get(stamp(msg))
-        if gamma is None:
-            continue
-        reading = msg.position[sensor - 1]
+        if gamma is not None:
+            yield stamp(msg), msg.position[sensor - 1], gamma
+
+
+def first_faulty_sample(system, sensor, after_ns):
+    """Return the stamp of the first reading of sensor off its true length (or NaN)."""
+    for sample, reading, gamma in readings_with_truth(system, sensor, after_ns):
         if not math.isfinite(reading) or \
                 abs(reading - GEOMETRY.lengths(gamma)[sensor - 1]) > FAULTY_READING:
-            return stamp(msg)
+            return sample
     return None
 
 
 def first_visibly_off(system, sensor, after_ns, threshold=0.02):
     """Return the stamp of the first reading of sensor off its true angle by > threshold rad."""
-    truth = {stamp(msg): msg.position[0] for msg in in_window(system['truth'], after_ns)}
-    for msg in in_window(system['actuators'], after_ns):
-        gamma = truth.get(stamp(msg))
-        if gamma is None:
-            continue
-        reading = msg.position[sensor - 1]
+    for sample, reading, gamma in readings_with_truth(system, sensor, after_ns):
         arm = abs(GEOMETRY.jacobian(gamma)[sensor - 1])
         if abs(reading - GEOMETRY.lengths(gamma)[sensor - 1]) > threshold * arm:
-            return stamp(msg)
+            return sample
     return None
 
 
