@@ -29,13 +29,13 @@ from pathlib import Path
 import re
 import shutil
 import signal
-import subprocess
 import sys
 import time
 
 import yaml
 
 from dualjoint_ros.tools import experiment_analysis as analysis
+from dualjoint_ros.tools.processes import ProcessGroup
 
 NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
          'reference_generator')
@@ -47,7 +47,6 @@ NS = 1_000_000_000
 STOP_MARGIN = 0.02  # s: run this much simulated time past the duration before stopping
 START_TIMEOUT = 90.0  # s (wall) for the processes to appear in the ROS graph
 STALL_TIMEOUT = 30.0  # s (wall) without simulated time advancing: the run has failed
-STOP_TIMEOUT = 10.0  # s (wall) after SIGINT before SIGKILL
 RECORD_RETRIES = 3  # repetitions of a run whose bag misses samples or that timed out
 _TIMEOUT_LINE = re.compile(r'lockstep: no force command for sample (\d+) ns')
 DOMAIN_RANGE = 200  # domains 1..200 (LOCALHOST discovery)
@@ -227,76 +226,6 @@ def merged_parameters(files, layer):
     return merged
 
 
-class ProcessGroup:
-    """Processes started for one run, each in its own session; stop() ends them all."""
-
-    def __init__(self, env, log_dir):
-        """Remember the environment and the log directory of the run."""
-        self.env = env
-        self.log_dir = log_dir
-        self.started = {}
-
-    def start(self, label, argv):
-        """Start argv with output to <log dir>/<label>.log."""
-        with open(self.log_dir / f'{label}.log', 'w') as log:
-            self.started[label] = subprocess.Popen(
-                argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL, start_new_session=True)
-        return self.started[label]
-
-    def check_alive(self):
-        """Raise ExperimentError if a started process has exited."""
-        for label, process in self.started.items():
-            if process.poll() is not None:
-                raise ExperimentError(
-                    f'{label} exited with code {process.returncode} before the run ended; '
-                    f'its log: {self.log_dir / (label + ".log")}\n{self.tail(label)}')
-
-    def tail(self, label, lines=15):
-        """Return the last lines of a process's log."""
-        text = (self.log_dir / f'{label}.log').read_text(errors='replace')
-        return '\n'.join(text.splitlines()[-lines:])
-
-    def stop(self, label, timeout=STOP_TIMEOUT):
-        """SIGINT the process's group, SIGKILL it after timeout; return its exit code."""
-        process = self.started.get(label)
-        if process is None:
-            return None
-        if process.poll() is None:
-            try:
-                os.killpg(process.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-            try:
-                process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(process.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                process.wait(5.0)
-        return process.returncode
-
-    def stop_all(self):
-        """Stop every process still running: SIGINT to all, then wait, SIGKILL stragglers."""
-        running = [p for p in self.started.values() if p.poll() is None]
-        for process in running:
-            try:
-                os.killpg(process.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-        deadline = time.monotonic() + STOP_TIMEOUT
-        for process in running:
-            try:
-                process.wait(max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(process.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                process.wait(5.0)
-
-
 # -- watching the run ---------------------------------------------------------------------------
 class Watcher:
     """
@@ -466,7 +395,7 @@ def _simulate(spec, duration, period_ns, run_dir, first_domain, progress):
     domain, watcher = open_quiet_domain(first_domain)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')
-    group = ProcessGroup(env, logs)
+    group = ProcessGroup(env, logs, ExperimentError)
     started = time.monotonic()
     try:
         group.start('recorder', [*_command('recorder'), '-o', str(run_dir / 'bag'),

@@ -24,7 +24,6 @@ import os
 from pathlib import Path
 import platform
 import signal
-import subprocess
 import sys
 import time
 
@@ -46,6 +45,7 @@ from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
 from dualjoint_ros.nodes.joint_controller import JointControllerNode
 from dualjoint_ros.nodes.reference_generator import ReferenceGeneratorNode
 from dualjoint_ros.nodes.sensor_fusion import SensorFusionNode
+from dualjoint_ros.tools.processes import ProcessGroup
 from dualjoint_ros.tools.relay_ring import RingRelay1, RingRelay2, RingRelay3
 from msg_adapters import (
     actuator_reading_to_msg,
@@ -80,7 +80,6 @@ LOCKSTEP_CONFIG = 'lockstep.yaml'
 LOCKSTEP_SYSTEM_PARAMS = {'/**': {'use_sim_time': True},
                           'hydraulic_plant': {'use_sim_time': False, LOCKSTEP_PARAM: True},
                           'reference_generator': {'rate_hz': 500.0}}
-STOP_TIMEOUT = 10.0  # s: SIGINT, then SIGKILL
 MACHINE, OBSERVER = '<machine>', '<observer>'  # snapshot entries besides the processes
 MAX_DOMAIN_ID = 232  # the largest ROS_DOMAIN_ID Fast DDS accepts on Linux
 SAFE_DOMAIN_ID = 101  # 0-101 (and 215-232) keep clear of Linux's ephemeral ports
@@ -391,40 +390,23 @@ def child_environment(domain_id):
     return env
 
 
-class ProcessGroup:
-    """Processes of one configuration, each in its own session; always stopped (stop_all)."""
+class MeasuredProcessGroup(ProcessGroup):
+    """The processes of one configuration, with their CPU and memory (psutil)."""
 
     def __init__(self, env, log_dir):
-        """Keep the environment and log folder for the processes to come."""
-        self.env = env
-        self.log_dir = log_dir
-        self.started = []
+        """Keep the environment and log folder; a process that exits is a BenchmarkError."""
+        super().__init__(env, log_dir, BenchmarkError)
 
     def start(self, label, argv):
-        """Start argv, output to <log_dir>/<label>.log."""
-        log = open(self.log_dir / f'{label}.log', 'w')
-        try:
-            process = subprocess.Popen(argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                       start_new_session=True)
-        finally:
-            log.close()
-        process.label = label
+        """Start argv, output to <log_dir>/<label>.log, and watch its resources."""
+        process = super().start(label, argv)
         process.ps = psutil.Process(process.pid)
-        self.started.append(process)
         return process
-
-    def check_alive(self):
-        """Raise BenchmarkError naming the first process that exited."""
-        for process in self.started:
-            if process.poll() is not None:
-                tail = (self.log_dir / f'{process.label}.log').read_text()[-600:]
-                raise BenchmarkError(
-                    f'{process.label} exited with code {process.returncode}: {tail.strip()}')
 
     def snapshot(self):
         """Return (monotonic time, {label: CPU seconds}) of the running processes."""
         cpu = {}
-        for process in self.started:
+        for process in self.started.values():
             try:
                 times = process.ps.cpu_times()
             except psutil.Error:
@@ -447,7 +429,7 @@ class ProcessGroup:
         (begin, cpu_begin), (finish, cpu_end) = start, end
         wall = finish - begin
         usage = {}
-        for process in self.started:
+        for process in self.started.values():
             label = process.label
             try:
                 rss = process.ps.memory_info().rss / 2**20
@@ -466,28 +448,6 @@ class ProcessGroup:
             load = {'machine_cpu_percent': machine, 'observer_cpu_percent': observer,
                     'other_cpu_percent': max(machine - ours - observer, 0.0)}
         return usage, load
-
-    def stop_all(self):
-        """SIGINT every process group, wait, then SIGKILL what is left; return exit codes."""
-        for process in self.started:
-            if process.poll() is None:
-                try:
-                    os.killpg(process.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        end = time.monotonic() + STOP_TIMEOUT
-        codes = {}
-        for process in self.started:
-            try:
-                codes[process.label] = process.wait(max(end - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(process.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                codes[process.label] = process.wait(5)
-        self.started = []
-        return codes
 
 
 class DiagnosticsWatch:
@@ -607,7 +567,7 @@ def run_configuration(subject, layout, rate_hz, domain_id, options, log_dir, loc
     duration = options.lockstep_duration if lockstep else options.duration
     count = max(1, int(round(duration / DIAGNOSTICS_PERIOD)))
     watch = DiagnosticsWatch(domain_id, SOURCE_NODE[subject])
-    group = ProcessGroup(child_environment(domain_id), log_dir)
+    group = MeasuredProcessGroup(child_environment(domain_id), log_dir)
     began = time.monotonic()
     try:
         for label, argv in commands(subject, layout, rate_hz, log_dir, lockstep,

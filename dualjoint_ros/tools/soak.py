@@ -25,7 +25,7 @@ from dualjoint_ros.tools.loop_benchmark import (
     child_environment,
     commands,
     LAYOUTS,
-    ProcessGroup,
+    MeasuredProcessGroup,
     SYSTEM_NODES,
 )
 
@@ -143,7 +143,7 @@ def main(argv=None):
         parser.error('--duration, --interval and --rate must be > 0')
     output = Path(args.output)
     (output / 'logs').mkdir(parents=True, exist_ok=True)
-    group = ProcessGroup(child_environment(args.domain_id), output / 'logs')
+    group = MeasuredProcessGroup(child_environment(args.domain_id), output / 'logs')
     diagnostics = DiagnosticsLog(args.domain_id)
     rows = []
     try:

@@ -494,7 +494,7 @@ def test_lockstep_timeouts_are_counted_up_to_the_end_of_the_run(tmp_path):
 
 
 def test_a_process_that_dies_is_reported_and_the_others_are_stopped(tmp_path):
-    group = experiment.ProcessGroup(dict(os.environ), tmp_path)
+    group = experiment.ProcessGroup(dict(os.environ), tmp_path, experiment.ExperimentError)
     sleeper = group.start('sleeper', [sys.executable, '-c', 'import time; time.sleep(60)'])
     group.start('failing', [sys.executable, '-c', 'print("bad parameter"); raise SystemExit(3)'])
     try:
