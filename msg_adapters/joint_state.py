@@ -10,7 +10,7 @@ import math
 
 from sensor_msgs.msg import JointState
 
-from dualjoint_ros.core.signals import ActuatorReading, ForceCommand, JointReading
+from dualjoint_ros.core.signals import ActuatorReading, EffortCommand, ForceCommand, JointReading
 from msg_adapters.errors import MessageError
 from msg_adapters.time import split_stamp
 
@@ -146,15 +146,32 @@ def joint_reading_to_msg(reading, stamp_ns, msg=None):
 
 
 def effort_from_msg(msg):
-    """Read joint/effort_command: the joint torque tau (N m)."""
-    tau, = _field(msg, 'effort', _order(msg, _JOINT_NAMES))
-    return tau
+    """
+    Read joint/effort_command: the torque tau (N m) and the angle gamma (rad) it was computed at.
+
+    position holds the joint angle of the sample the torque answers, so the allocator uses the
+    Jacobian of that same sample.  A safe output (zero torque from a watchdog) carries no
+    angle: it reads gamma NaN.
+    """
+    order = _order(msg, _JOINT_NAMES)
+    tau, = _field(msg, 'effort', order)
+    if not len(msg.position) and is_safe_output(msg):
+        return EffortCommand(tau, math.nan)
+    gamma, = _field(msg, 'position', order)
+    return EffortCommand(tau, gamma)
 
 
-def effort_to_msg(tau, stamp_ns, safe=False, msg=None):
-    """Build joint/effort_command for torque tau (N m); safe marks a watchdog output."""
-    return _joint_state(msg, stamp_ns, _JOINT_NAMES, effort=_finite((tau,), ('tau',)),
-                        safe=safe)
+def effort_to_msg(command, stamp_ns, safe=False, msg=None):
+    """
+    Build joint/effort_command from an EffortCommand; safe marks a watchdog output.
+
+    A safe output may have gamma NaN (no angle known): it is then sent without position.
+    """
+    if safe and isinstance(command.gamma, float) and math.isnan(command.gamma):
+        values = _finite((command.tau,), ('tau',))
+        return _joint_state(msg, stamp_ns, _JOINT_NAMES, effort=values, safe=True)
+    tau, gamma = _finite((command.tau, command.gamma), ('tau', 'gamma'))
+    return _joint_state(msg, stamp_ns, _JOINT_NAMES, position=[gamma], effort=[tau], safe=safe)
 
 
 def force_command_from_msg(msg):

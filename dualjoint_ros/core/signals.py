@@ -7,7 +7,7 @@ msg_adapters converts ROS messages to and from these; the core and the node logi
 from bisect import bisect_right
 from dataclasses import dataclass
 
-__all__ = ['ActuatorReading', 'ForceCommand', 'JointReading', 'ReferencePoint',
+__all__ = ['ActuatorReading', 'EffortCommand', 'ForceCommand', 'JointReading', 'ReferencePoint',
            'ReferencePreview']
 
 
@@ -89,3 +89,11 @@ class ForceCommand:
 
     force_1: float
     force_2: float
+
+
+@dataclass(frozen=True, slots=True)
+class EffortCommand:
+    """Commanded joint torque tau (N m) and the joint angle gamma (rad) it was computed at."""
+
+    tau: float
+    gamma: float

@@ -1,18 +1,18 @@
 """
 force_allocator node: joint torque -> two actuator forces (eqs. 6, 8-10), saturation-aware.
 
-joint/effort_command (+ joint/state for the Jacobian) -> actuators/force_command, stamped with
-the command's stamp.  The torque of a sample is allocated with the Jacobian of the same sample:
-a command that arrives before the joint/state of its stamp waits for it (the two come from
-different nodes, in either order), so the result never depends on arrival order.  With one
+joint/effort_command -> actuators/force_command, stamped with the command's stamp.  The torque
+of a sample is allocated with the Jacobian at the joint angle the command carries (position:
+the angle of the sample the controller answered), so no second input has to be paired with it
+and the result never depends on arrival order.  With one
 actuator declared failed (``failed_actuator``) all torque goes to the other, f = tau / j_healthy
 within the force limit; with ``fault.auto_detect`` the allocator also watches actuators/state and
 declares an actuator failed when its measured force misses what its command should give
 (core.actuator_health), latched until the ``~/clear_actuator_faults`` service
 (std_srvs/Trigger) is called.  Near the healthy actuator's dead centre its moment arm cannot
 carry the torque: the allocator says so on /diagnostics (ERROR).  Watchdog: a stale effort
-command or joint/state gives zero forces (ERROR), published as a safe output (header.frame_id
-``safe_output``) that answers no sample.
+command (the controller's own watchdog covers joint/state) gives zero forces (ERROR),
+published as a safe output (header.frame_id ``safe_output``) that answers no sample.
 """
 
 from sensor_msgs.msg import JointState
@@ -35,7 +35,6 @@ from msg_adapters import (
     effort_from_msg,
     force_command_to_msg,
     is_safe_output,
-    joint_reading_from_msg,
     stamp_to_ns,
 )
 
@@ -84,11 +83,7 @@ class ForceAllocatorNode(DualJointNode):
         """Declare parameters, then the force publisher, the two inputs and the watchdog."""
         super().__init__(**kwargs)
         self.geometry = geometry_from(self.params)
-        self.state_input = self.make_watchdog()
         self.command_input = self.make_watchdog()
-        self.gamma = None
-        self.state_stamp_ns = None
-        self.pending = None  # (stamp, tau) of a command waiting for its joint/state
         self.saturations = 0
         self.weak_arm = 0
         self.health = _health(self.params)
@@ -96,7 +91,6 @@ class ForceAllocatorNode(DualJointNode):
         self.safe = True  # zero forces (watchdog or a safe effort command) until an allocation
         self.measured_stamp_ns = None
         self.publisher = self.create_publisher(JointState, 'actuators/force_command', LOOP_QOS)
-        self.subscribe(JointState, 'joint/state', self.on_state)
         self.subscribe(JointState, 'joint/effort_command', self.on_effort)
         self.subscribe(JointState, 'actuators/state', self.on_actuators)
         self.create_service(Trigger, '~/clear_actuator_faults', self.on_clear_faults)
@@ -117,39 +111,21 @@ class ForceAllocatorNode(DualJointNode):
         """Allocation settings are read at every sample; rebuild the fault monitor if tuned."""
         if any(name.startswith('fault.') and name != 'fault.auto_detect' for name in changed):
             self.health = _health(self.params)
-        self.state_input.set_timeout(self.params['input_timeout'])
         self.command_input.set_timeout(self.params['input_timeout'])
 
-    def on_state(self, msg):
-        """Keep the latest joint angle, for the Jacobian; release a command waiting for it."""
-        stamp = stamp_to_ns(msg.header.stamp)
-        self.gamma = joint_reading_from_msg(msg).gamma
-        self.state_stamp_ns = stamp
-        self.state_input.arrived(self.now_ns())
-        if self.pending is not None and self.pending[0] == stamp:
-            self._allocate_and_publish(*self.pending)
-
     def on_effort(self, msg):
-        """Allocate one torque command (once its sample's joint/state is here) and publish."""
+        """Allocate one torque command at the angle it carries and publish the forces."""
         stamp = stamp_to_ns(msg.header.stamp)  # a malformed message is dropped, safe or not
-        tau = effort_from_msg(msg)
+        effort = effort_from_msg(msg)
+        now = self.now_ns()
         if is_safe_output(msg):  # the controller is in its safe state: so is the allocator
-            self._zero_forces(self.now_ns())
+            self._zero_forces(now)
             return
-        self.command_input.arrived(self.now_ns())
-        if self.state_stamp_ns is not None and stamp > self.state_stamp_ns:
-            self.pending = (stamp, tau)
-            return
-        self._allocate_and_publish(stamp, tau)
-
-    def _allocate_and_publish(self, stamp, tau):
-        self.pending = None
-        if self.state_input.check(self.now_ns()):
-            return
+        self.command_input.arrived(now)
         if self.safe:  # the commands restart: the force loops take a step from rest
             self.health.restart()
             self.safe = False
-        command = self.allocate(tau)
+        command = self.allocate(effort.tau, effort.gamma)
         self.cycles += 1
         self.publish(self.publisher, force_command_to_msg, command, stamp)
 
@@ -182,19 +158,19 @@ class ForceAllocatorNode(DualJointNode):
             failed.add(self.params['failed_actuator'])
         return sorted(failed)
 
-    def allocate(self, tau):
-        """Return the ForceCommand for torque tau at the latest joint angle."""
-        command = self._allocate(tau)
+    def allocate(self, tau, gamma):
+        """Return the ForceCommand for torque tau at joint angle gamma."""
+        command = self._allocate(tau, gamma)
         self.sent = (command.force_1, command.force_2)
         return command
 
-    def _allocate(self, tau):
+    def _allocate(self, tau, gamma):
         params = self.params
-        j_1, j_2 = self.geometry.jacobian(self.gamma)
+        j_1, j_2 = self.geometry.jacobian(gamma)
         detected = self.health.failed if params['fault.auto_detect'] else (False, False)
         declared = params['failed_actuator']
         allocation, arm_ok = allocate_with_failures(
-            j_1, j_2, self.gamma, tau, detected[0] or declared == 'actuator_1',
+            j_1, j_2, gamma, tau, detected[0] or declared == 'actuator_1',
             detected[1] or declared == 'actuator_2',
             params['mode'], params['force_limit'], params['blend_weight'],
             params['preload_force'])
@@ -203,9 +179,9 @@ class ForceAllocatorNode(DualJointNode):
         return ForceCommand(allocation.f_1, allocation.f_2)
 
     def on_watchdog(self):
-        """Command zero forces while the effort command or joint/state is stale."""
+        """Command zero forces while the effort command is stale."""
         now = self.now_ns()
-        if self.command_input.check(now) or self.state_input.check(now):
+        if self.command_input.check(now):
             self._zero_forces(now)
 
     def _zero_forces(self, now_ns):
@@ -219,14 +195,10 @@ class ForceAllocatorNode(DualJointNode):
         """Report saturation counts, the moment-arm warning and the input ages."""
         values = {'mode': self.params['mode'], 'saturation_count': self.saturations,
                   'failed_actuator': self.params['failed_actuator']}
-        for name, watch in (('state', self.state_input), ('command', self.command_input)):
-            age = watch.age(now_ns)
-            values[f'{name}_input_age_s'] = 'never' if age is None else age
-        stale = [name for name, watch in (
-            ('joint/state', self.state_input), ('joint/effort_command', self.command_input))
-            if watch.check(now_ns)]
-        if stale:
-            return 'ERROR', f'zero force: {" and ".join(stale)} stale or never received', values
+        age = self.command_input.age(now_ns)
+        values['command_input_age_s'] = 'never' if age is None else age
+        if self.command_input.check(now_ns):
+            return 'ERROR', 'zero force: joint/effort_command stale or never received', values
         failed_list = self.failed_actuators()
         if failed_list:
             values['failed_actuators'] = ', '.join(failed_list)

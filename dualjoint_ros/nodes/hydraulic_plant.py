@@ -1,10 +1,11 @@
 """
 hydraulic_plant node: the simulated joint, its load and two force-controlled hydraulic actuators.
 
-Every 1 / ``rate_hz`` s it advances the simulation with the latest force command held, then
-publishes the sensor readings on actuators/state and the truth on joint/true_state, both stamped
-with the sample time. A force command answers the sample whose stamp it carries: the plant
-counts deadline hits (answered before the next sample) and the sensor-to-actuation latency; an
+Every 1 / ``rate_hz`` s it publishes the sensor readings on actuators/state and the truth on
+joint/true_state (only while something subscribes to it), both stamped with the sample time;
+between samples the simulation runs with the latest force command held. A force command
+answers the sample whose stamp it carries: the plant counts deadline hits (answered before the
+next sample) and the sensor-to-actuation latency; an
 answer to the previous sample, after the next one was sent, stays a miss but its latency counts
 too (core.metrics.LoopTiming). With ``lockstep`` the plant instead owns simulated time: it
 publishes /clock and takes the next step as soon as the force command answering its latest
@@ -13,9 +14,13 @@ Watchdog: a force command older than ``input_timeout`` is replaced by zero force
 centred), ERROR on /diagnostics, until fresh commands arrive; a safe output from the allocator
 is obeyed but answers no sample.
 
-In real-time mode (the default), like hardware, the simulated joint lives in real time: each
-tick advances it by the time that really elapsed since the previous tick (at most MAX_CATCH_UP
-s), so a late timer delays the samples but never slows the physics down against the reference.
+In real-time mode (the default), like hardware, the simulated joint lives in real time and a
+sample is the state at its stamp.  The period after a sample is simulated as soon as the force
+command answering it arrives, up to the timer's next scheduled call, so the tick itself only
+publishes: the simulation is off the sensor-to-actuation path.  A tick that finds the
+simulation more than a quarter period behind it (no answer in time, a late timer) first
+simulates up to its own time (at most MAX_CATCH_UP s), so a late timer delays the samples but
+never slows the physics down against the reference.
 """
 
 from collections import deque
@@ -75,6 +80,7 @@ FAULT_PARAMS = tuple(
 LOCKSTEP_CHECK_PERIOD = 0.1  # s (wall): re-send / timeout check while lockstep waits
 CLOCK_QOS = 10
 MAX_CATCH_UP = 0.25  # s: a longer stall (a debugger, a suspended process) is not replayed
+TICK_SLACK = 0.25  # periods: a tick at most this far ahead of the simulation publishes it as is
 
 # Plant parameters applied live to the running simulation, which keeps its state.
 LIVE_PLANT = ('inertia', 'viscous_friction', 'coulomb_friction')
@@ -163,6 +169,9 @@ class HydraulicPlantNode(DualJointNode):
         self.command = (0.0, 0.0)
         self.command_input = self.make_watchdog()
         self.last_tick_ns = None
+        self.period_ns = int(round(self.period * 1e9))
+        self.simulated_ns = None  # real time: the time the simulation has reached
+        self.next_tick_ns = None  # real time: the timer's next scheduled call
         self.timing = LoopTiming()
         self.link_random = random.Random(self.params['seed'])
         self.link_dropped = 0
@@ -176,14 +185,13 @@ class HydraulicPlantNode(DualJointNode):
                 raise ParameterError('lockstep: the plant publishes /clock itself; start it '
                                      'without use_sim_time (only the other nodes use it)')
             self.clock_publisher = self.create_publisher(Clock, '/clock', CLOCK_QOS)
-            self.period_ns = int(round(self.period * 1e9))
             self.sim_ns = 0
             self.started = False
             self.lockstep_timeouts = 0
             self.create_timer(LOCKSTEP_CHECK_PERIOD, self.on_lockstep_check)
             self.step(self.period, self.period_ns)
         else:
-            self.create_timer(self.period, self.on_timer)
+            self.timer = self.create_timer(self.period, self.on_timer)
 
     def validate_configuration(self, params):
         """Build the plant, disturbance and faults the parameters describe (core names errors)."""
@@ -249,20 +257,34 @@ class HydraulicPlantNode(DualJointNode):
             self.started = True
             self.sim_ns += self.period_ns
             self.step(self.period, self.sim_ns + self.period_ns)
+        else:  # the answer is known: simulate the period up to the next tick now
+            self._simulate_until(self.next_tick_ns)
 
     def on_timer(self):
-        """Real-time mode: advance by the time elapsed since the last tick, publish the sample."""
+        """Real-time mode: publish the sample simulated up to now (catching up if behind)."""
         now = self.now_ns()
-        elapsed = self.period
         if self.last_tick_ns is not None:
-            elapsed = (now - self.last_tick_ns) * 1e-9
-            self.timing.tick(abs(elapsed - self.period))
-            elapsed = min(max(elapsed, 0.0), MAX_CATCH_UP)
+            self.timing.tick(abs((now - self.last_tick_ns) * 1e-9 - self.period))
         self.last_tick_ns = now
         self._release_delayed(now)
         if not self.timing.answered:
             self.timing.miss()
-        self.step(elapsed, now)
+        if self.simulated_ns is None:
+            self.simulated_ns = now - self.period_ns
+        behind = now - self.simulated_ns > TICK_SLACK * self.period_ns
+        if behind or self.simulated_ns <= (self.timing.stamp_ns or 0):
+            self._simulate_until(now)
+        self.next_tick_ns = now + (self.timer.time_until_next_call() or self.period_ns)
+        self._sample_out(min(self.simulated_ns, now))
+
+    def _simulate_until(self, time_ns):
+        """Real time: advance the simulation to time_ns with the command held (watchdog)."""
+        elapsed = (time_ns - self.simulated_ns) * 1e-9
+        if elapsed <= 0.0:
+            return
+        command = (0.0, 0.0) if self.command_input.check(self.now_ns()) else self.command
+        self.plant.advance(command[0], command[1], min(elapsed, MAX_CATCH_UP))
+        self.simulated_ns = time_ns
 
     def on_lockstep_check(self):
         """Lockstep: re-send the first sample until the loop answers; report a stalled loop."""
@@ -283,13 +305,16 @@ class HydraulicPlantNode(DualJointNode):
             self.step(self.period, self.sim_ns + self.period_ns)
 
     def step(self, elapsed, stamp_ns):
-        """Advance the simulation by elapsed s and publish the sample stamped stamp_ns."""
+        """Lockstep: advance the simulation by elapsed s, publish the sample stamped stamp_ns."""
         command = (0.0, 0.0) if self.command_input.check(self.now_ns()) else self.command
-        sample = self.plant.advance(command[0], command[1], elapsed) if elapsed > 0.0 \
-            else self.plant.last_sample
+        self.plant.advance(command[0], command[1], elapsed)
+        self._sample_out(stamp_ns)
+
+    def _sample_out(self, stamp_ns):
+        """Publish the simulation's latest sample as the new sample stamped stamp_ns."""
         self.cycles += 1
         self.timing.sample(stamp_ns)
-        self._publish_sample(sample, stamp_ns)
+        self._publish_sample(self.plant.last_sample, stamp_ns)
 
     def _publish_sample(self, sample, stamp_ns):
         if self.lockstep:
@@ -301,6 +326,8 @@ class HydraulicPlantNode(DualJointNode):
             sample.measured_rho_1, sample.measured_rho_2, sample.measured_rho_1_dot,
             sample.measured_rho_2_dot, sample.measured_force_1, sample.measured_force_2),
             stamp_ns, dropout)
+        if not self.truth_publisher.get_subscription_count():
+            return  # the truth is for monitors and recorders: not built when none listens
         j_1, j_2 = self.plant.geometry.jacobian(sample.gamma)
         self.publish(self.truth_publisher, joint_reading_to_msg, JointReading(
             sample.gamma, sample.gamma_dot, j_1 * sample.force_1 + j_2 * sample.force_2),

@@ -2,13 +2,15 @@
 joint_controller node: PD, robust-servomechanism PID (eq. 17) or H-infinity lead (eq. 22).
 
 joint/state (+ the latest joint/reference) -> joint/effort_command, computed on arrival of each
-joint/state, stamped with that sample's stamp. The reference is evaluated at the sample's stamp
-from the latest joint/reference preview (exact at its grid points, extrapolated with velocity
-and acceleration between them), so the reference rate adds no lag. The PID integral is held
-while the torque measured in joint/state misses the command (AppliedTorqueMonitor: force limits,
-a dead allocator, centred valves). Watchdog: a stale joint/state or joint/reference gives zero
-torque (ERROR on /diagnostics), published as a safe output (header.frame_id ``safe_output``,
-stamped now: it answers no sample); fresh input resets the controller state and control resumes.
+joint/state, stamped with that sample's stamp and carrying its joint angle (position), so the
+allocator needs nothing else for the Jacobian of the same sample. The reference is evaluated
+at the sample's stamp from the latest joint/reference preview (exact at its grid points,
+extrapolated with velocity and acceleration between them), so the reference rate adds no lag.
+The PID integral is held while the torque measured in joint/state misses the command
+(AppliedTorqueMonitor: force limits, a dead allocator, centred valves). Watchdog: a stale
+joint/state or joint/reference gives zero torque (ERROR on /diagnostics), published as a safe
+output (header.frame_id ``safe_output``, stamped now, without an angle: it answers no sample);
+fresh input resets the controller state and control resumes.
 """
 
 import math
@@ -26,12 +28,14 @@ from dualjoint_ros.core.control_law import (
     JointController,
 )
 from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.signals import EffortCommand
 from dualjoint_ros.nodes.base import DualJointNode, INPUT_TIMEOUT, LOOP_QOS, run
 from msg_adapters import effort_to_msg, joint_reading_from_msg, reference_from_msg, stamp_to_ns
 
 MAX_EXTRAPOLATION = 0.05  # s beyond the preview's last point; later, the reference is held
 WATCHDOG_PERIOD = 0.01  # s: how often stale inputs are checked for
 NOMINAL_PERIOD = 0.002  # s: sample period assumed until two samples have arrived
+SAFE_EFFORT = EffortCommand(0.0, math.nan)  # zero torque, no angle: answers no sample
 
 # ROS parameter name -> JointController setting.
 SETTINGS = {
@@ -174,7 +178,8 @@ class JointControllerNode(DualJointNode):
         self.error_square_sum += output.error * output.error
         self.error_count += 1
         self.limit_hits += output.saturated
-        self.publish(self.publisher, effort_to_msg, output.torque, stamp)
+        self.publish(self.publisher, effort_to_msg, EffortCommand(output.torque, reading.gamma),
+                     stamp)
 
     def on_watchdog(self):
         """
@@ -192,7 +197,7 @@ class JointControllerNode(DualJointNode):
     def _go_safe(self, now_ns):
         self.safe = True
         if now_ns:  # under use_sim_time and before the first /clock, there is no time to stamp
-            self.publish(self.publisher, effort_to_msg, 0.0, now_ns, True)
+            self.publish(self.publisher, effort_to_msg, SAFE_EFFORT, now_ns, True)
 
     def diagnostic_report(self, now_ns):
         """Report the tracking error, torque-limit hits and the input ages."""

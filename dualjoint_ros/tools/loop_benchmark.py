@@ -38,7 +38,6 @@ from rclpy.utilities import get_rmw_implementation_identifier
 import yaml
 
 from dualjoint_ros.core.metrics import percentile
-from dualjoint_ros.core.signals import ActuatorReading, JointReading
 from dualjoint_ros.nodes.base import DIAGNOSTICS_PERIOD
 from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
 from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
@@ -48,9 +47,7 @@ from dualjoint_ros.nodes.sensor_fusion import SensorFusionNode
 from dualjoint_ros.tools.processes import ProcessGroup
 from dualjoint_ros.tools.relay_ring import RingRelay1, RingRelay2, RingRelay3
 from msg_adapters import (
-    actuator_reading_to_msg,
     force_command_from_msg,
-    joint_reading_to_msg,
     reference_to_msg,
 )
 
@@ -632,11 +629,11 @@ def _wait_for(watch, group, timeout, predicate, after=-1):
 COMPUTE_ROWS = (
     ('fusion_us', 'sensor_fusion on_actuators'),
     ('controller_us', 'joint_controller on_state'),
-    ('allocator_us', 'force_allocator on_state + on_effort'),
+    ('allocator_us', 'force_allocator on_effort'),
     ('sum_us', 'sum (fusion + controller + allocator)'),
-    ('allocator_on_state_us', '  of which force_allocator on_state'),
     ('controller_on_reference_us', 'joint_controller on_reference (once per reference msg)'),
-    ('plant_tick_us', 'hydraulic_plant tick: advance + 2 messages + publish'),
+    ('plant_simulate_us', "hydraulic_plant: simulate one period (on the answer's arrival)"),
+    ('plant_tick_us', 'hydraulic_plant tick: build + publish the sample (truth unsubscribed)'),
 )
 COMPUTE_INPUT_TIMEOUT = 10.0  # s
 COMPUTE_RELAY = {'fusion_us': 'relay_1_us', 'controller_us': 'relay_2_us',
@@ -668,8 +665,8 @@ def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
     The five node objects are built in a private context (nothing else on its domain) and
     driven in an in-process closed loop: the plant core advances one period with the last force
     command, its sample goes to SensorFusionNode.on_actuators, the joint/state published goes to
-    JointControllerNode.on_state and ForceAllocatorNode.on_state, the effort command to
-    ForceAllocatorNode.on_effort, whose force command closes the loop; the reference comes from
+    JointControllerNode.on_state, the effort command to ForceAllocatorNode.on_effort, whose
+    force command closes the loop; the reference comes from
     ReferenceGeneratorNode at its own rate.  The ring's relays are timed on the same messages.
     Returns median/p99/mean in microseconds of each handler and of their sum.
     """
@@ -694,9 +691,11 @@ def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
         relays = [build(cls) for cls in (RingRelay1, RingRelay2, RingRelay3)]
         joint_state, effort, force = (_capture(node.publisher)
                                       for node in (fusion, controller, allocator))
+        actuators = _capture(plant.state_publisher)
         reference_every = max(1, int(round(rate_hz / reference.params['rate_hz'])))
-        keys = ('fusion_us', 'controller_us', 'allocator_on_state_us', 'allocator_us', 'sum_us',
-                'controller_on_reference_us', 'plant_tick_us', 'relay_1_us', 'relay_2_us',
+        keys = ('fusion_us', 'controller_us', 'allocator_us', 'sum_us',
+                'controller_on_reference_us', 'plant_simulate_us', 'plant_tick_us',
+                'relay_1_us', 'relay_2_us',
                 'relay_3_us', 'relay_sum_us')
         times = {key: [] for key in keys}
         clock = time.perf_counter_ns
@@ -713,22 +712,16 @@ def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
                 controller.on_reference(msg)
                 if keep:
                     times['controller_on_reference_us'].append(clock() - t_0)
+            t_s = clock()
+            core.advance(command[0], command[1], period)
             t_0 = clock()
-            s = core.advance(command[0], command[1], period)
-            sample = actuator_reading_to_msg(ActuatorReading(
-                s.measured_rho_1, s.measured_rho_2, s.measured_rho_1_dot, s.measured_rho_2_dot,
-                s.measured_force_1, s.measured_force_2), stamp)
-            plant.state_publisher.publish(sample)
-            j_1, j_2 = core.geometry.jacobian(s.gamma)
-            plant.truth_publisher.publish(joint_reading_to_msg(JointReading(
-                s.gamma, s.gamma_dot, j_1 * s.force_1 + j_2 * s.force_2), stamp))
+            plant._publish_sample(core.last_sample, stamp)
             t_1 = clock()
+            sample = actuators[0]
             fusion.on_actuators(sample)
             t_2 = clock()
             controller.on_state(joint_state[0])
             t_3 = clock()
-            allocator.on_state(joint_state[0])
-            t_4 = clock()
             allocator.on_effort(effort[0])
             t_5 = clock()
             relays[0].on_message(sample)
@@ -741,8 +734,9 @@ def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
             command = (received.force_1, received.force_2)
             if keep:
                 for key, value in (
-                        ('plant_tick_us', t_1 - t_0), ('fusion_us', t_2 - t_1),
-                        ('controller_us', t_3 - t_2), ('allocator_on_state_us', t_4 - t_3),
+                        ('plant_simulate_us', t_0 - t_s), ('plant_tick_us', t_1 - t_0),
+                        ('fusion_us', t_2 - t_1),
+                        ('controller_us', t_3 - t_2),
                         ('allocator_us', t_5 - t_3), ('sum_us', t_5 - t_1),
                         ('relay_1_us', t_6 - t_5), ('relay_2_us', t_7 - t_6),
                         ('relay_3_us', t_8 - t_7), ('relay_sum_us', t_8 - t_5)):

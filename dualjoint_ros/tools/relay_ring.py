@@ -141,7 +141,7 @@ class RingRelay(Node):
 
     HOP = 1
     SHAPES = {1: ((JOINT_NAME,), True, True, True),  # like joint/state
-              2: ((JOINT_NAME,), False, False, True),  # like joint/effort_command
+              2: ((JOINT_NAME,), True, False, True),  # like joint/effort_command
               3: (ACTUATOR_NAMES, False, False, True)}  # like actuators/force_command
 
     def __init__(self, **kwargs):

@@ -23,6 +23,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dualjoint_ros.core.signals import (
     ActuatorReading,
+    EffortCommand,
     ForceCommand,
     JointReading,
     ReferencePoint,
@@ -95,11 +96,15 @@ def time_of(ns):
 # -- the message contract, read independently of the adapters ---------------------------------
 
 class Kind:
-    """A JointState topic: its names, arrays read, those that must be finite or may be empty."""
+    """
+    A JointState topic: its names, arrays read, those that must be finite or may be empty.
 
-    def __init__(self, names, fields, finite, optional, build, reader):
+    safe_optional: arrays a safe output (frame_id SAFE_OUTPUT) may leave empty.
+    """
+
+    def __init__(self, names, fields, finite, optional, build, reader, safe_optional=()):
         self.names, self.fields, self.finite, self.optional = names, fields, finite, optional
-        self.build, self.reader = build, reader
+        self.build, self.reader, self.safe_optional = build, reader, safe_optional
 
 
 KINDS = {
@@ -114,8 +119,10 @@ KINDS = {
         lambda v: JointReading(v['position'][0], v['velocity'][0],
                                v['effort'][0] if v['effort'] else math.nan),  # not measured
         joint_reading_from_msg),
-    'effort_command': Kind((JOINT_NAME,), ('effort',), ('effort',), (),
-                           lambda v: v['effort'][0], effort_from_msg),
+    'effort_command': Kind(
+        (JOINT_NAME,), ('position', 'effort'), ('position', 'effort'), (),
+        lambda v: EffortCommand(v['effort'][0], v['position'][0] if v['position'] else math.nan),
+        effort_from_msg, safe_optional=('position',)),
     'force_command': Kind(ACTUATOR_NAMES, ('effort',), ('effort',), (),
                           lambda v: ForceCommand(v['effort'][0], v['effort'][1]),
                           force_command_from_msg),
@@ -136,10 +143,12 @@ def classify_joint_state(kind, msg):
     names = list(msg.name)
     if sorted(names) != sorted(spec.names):
         problems.add('name')
+    optional = spec.optional + (spec.safe_optional if msg.header.frame_id == SAFE_OUTPUT
+                                else ())
     values = {}
     for field in spec.fields:
         array = list(getattr(msg, field))
-        if len(array) == 0 and field in spec.optional:
+        if len(array) == 0 and field in optional:
             values[field] = []
         elif len(array) != len(spec.names):
             problems.add(field)
@@ -211,9 +220,9 @@ def check_against_contract(kind, msg):
     assert ns == expected[0]
     if isinstance(value, float):
         assert same(value, expected[1])
-    elif kind == 'actuator_state':
+    elif hasattr(type(value), '__slots__'):
         assert all(same(getattr(value, f), getattr(expected[1], f))
-                   for f in ActuatorReading.__slots__)
+                   for f in type(value).__slots__)
     else:
         assert value == expected[1]
     return True
@@ -259,11 +268,29 @@ def test_joint_reading_round_trip(values, ns):
 
 
 @fuzz(400)
-@given(tau=FINITE, ns=STAMP_NS, safe=st.booleans())
-def test_effort_round_trip(tau, ns, safe):
-    msg = effort_to_msg(tau, ns, safe)
-    assert read('effort_command', msg) == (ns, tau)
+@given(tau=FINITE, gamma=FINITE, ns=STAMP_NS, safe=st.booleans())
+def test_effort_round_trip(tau, gamma, ns, safe):
+    command = EffortCommand(tau, gamma)
+    msg = effort_to_msg(command, ns, safe)
+    assert read('effort_command', msg) == (ns, command)
     assert is_safe_output(msg) is safe and (msg.header.frame_id == SAFE_OUTPUT) is safe
+
+
+@fuzz(100)
+@given(tau=FINITE, ns=STAMP_NS)
+def test_effort_angle_may_be_missing_only_in_a_safe_output(tau, ns):
+    """A watchdog's zero torque may know no angle: sent without position, read as NaN."""
+    msg = effort_to_msg(EffortCommand(tau, math.nan), ns, True)
+    assert list(msg.position) == []
+    read_ns, command = read('effort_command', msg)
+    assert read_ns == ns and command.tau == tau and math.isnan(command.gamma)
+    with pytest.raises(MessageError) as info:
+        effort_to_msg(EffortCommand(tau, math.nan), ns)
+    field_named('gamma', info.value)
+    msg.header.frame_id = ''
+    with pytest.raises(MessageError) as info:
+        read('effort_command', msg)
+    field_named('position', info.value)
 
 
 @fuzz(400)
@@ -324,7 +351,8 @@ WRITERS = {
     'gamma': lambda v, ns: joint_reading_to_msg(JointReading(v, 0.0, 0.0), ns),
     'gamma_dot': lambda v, ns: joint_reading_to_msg(JointReading(0.0, v, 0.0), ns),
     'torque': lambda v, ns: joint_reading_to_msg(JointReading(0.0, 0.0, v), ns),
-    'tau': lambda v, ns: effort_to_msg(v, ns),
+    'tau': lambda v, ns: effort_to_msg(EffortCommand(v, 0.5), ns),
+    'effort_gamma': lambda v, ns: effort_to_msg(EffortCommand(0.0, v), ns),
     'position': lambda v, ns: reference_to_msg(ReferencePreview(
         ns, (0, 10), (ReferencePoint(0, 0, 0), ReferencePoint(v, 0.0, 0.0)))),
     'velocity': lambda v, ns: reference_to_msg(ReferencePreview(
@@ -337,8 +365,9 @@ WRITERS_MEASURED = {
     'force_1': lambda v, ns: actuator_reading_to_msg(ActuatorReading(.2, .2, 0, 0, v, 0), ns),
     'force_2': lambda v, ns: actuator_reading_to_msg(ActuatorReading(.2, .2, 0, 0, 0, v), ns),
 }
-REFERENCE_FIELDS = {'position': 'points[1].positions', 'velocity': 'points[0].velocities',
-                    'acceleration': 'points[0].accelerations'}
+# the field an error names, where it differs from the writer's key
+NAMED_FIELDS = {'position': 'points[1].positions', 'velocity': 'points[0].velocities',
+                'acceleration': 'points[0].accelerations', 'effort_gamma': 'gamma'}
 
 
 @fuzz(400)
@@ -353,7 +382,7 @@ def test_builders_refuse_non_finite_and_non_numbers_naming_the_field(field, valu
         writer = WRITERS[field]
     with pytest.raises(MessageError) as info:
         writer(value, ns)
-    field_named(REFERENCE_FIELDS.get(field, field), info.value)
+    field_named(NAMED_FIELDS.get(field, field), info.value)
 
 
 @fuzz(300)
@@ -370,7 +399,7 @@ def test_builders_refuse_unrepresentable_stamps(ns, builder):
     build = {
         'actuator': lambda: actuator_reading_to_msg(ActuatorReading(.2, .2, 0, 0, 0, 0), ns),
         'joint': lambda: joint_reading_to_msg(JointReading(0.0, 0.0, 0.0), ns),
-        'effort': lambda: effort_to_msg(0.0, ns, True),
+        'effort': lambda: effort_to_msg(EffortCommand(0.0, math.nan), ns, True),
         'force': lambda: force_command_to_msg(ForceCommand(0.0, 0.0), ns),
         'reference': lambda: reference_to_msg(ReferencePreview(
             ns, (0,), (ReferencePoint(0.0, 0.0, 0.0),))),
@@ -397,7 +426,8 @@ REUSABLE = {
                        lambda v, ns, msg: actuator_reading_to_msg(v, ns, msg=msg)),
     'joint_state': (st.builds(JointReading, FINITE, FINITE, FINITE),
                     lambda v, ns, msg: joint_reading_to_msg(v, ns, msg=msg)),
-    'effort_command': (FINITE, lambda v, ns, msg: effort_to_msg(v, ns, msg=msg)),
+    'effort_command': (st.builds(EffortCommand, FINITE, FINITE),
+                       lambda v, ns, msg: effort_to_msg(v, ns, msg=msg)),
     'force_command': (st.builds(ForceCommand, FINITE, FINITE),
                       lambda v, ns, msg: force_command_to_msg(v, ns, msg=msg)),
     'reference': (previews(max_points=8), lambda v, ns, msg: reference_to_msg(
@@ -421,7 +451,8 @@ def test_a_reused_message_is_refilled_exactly_and_kept_by_a_refused_build(kind):
         value, stamp = second, ns[1]
         if bad == 'non_finite':
             value = {'actuator_state': ActuatorReading(0.2, 0.2, math.nan, 0, 0, 0),
-                     'joint_state': JointReading(0.0, math.inf, 0.0), 'effort_command': math.nan,
+                     'joint_state': JointReading(0.0, math.inf, 0.0),
+                     'effort_command': EffortCommand(math.nan, 0.0),
                      'force_command': ForceCommand(0.0, -math.inf),
                      'reference': ReferencePreview(1, (0,), (ReferencePoint(0, 0, math.nan),))
                      }[kind]
@@ -548,7 +579,7 @@ def test_readers_refuse_single_defects_naming_the_field(kind):
             assert check_against_contract(kind, msg)
             ns, value = read(kind, msg)
             assert ns == expected[0]
-            if kind in ('actuator_state', 'joint_state'):
+            if hasattr(type(value), '__slots__'):
                 assert all(same(getattr(value, f), getattr(expected[1], f))
                            for f in type(value).__slots__)
             else:

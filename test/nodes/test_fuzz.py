@@ -40,6 +40,7 @@ from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.parameters import ParameterError
 from dualjoint_ros.core.signals import (
     ActuatorReading,
+    EffortCommand,
     ForceCommand,
     JointReading,
     ReferencePoint,
@@ -184,7 +185,8 @@ CANONICAL = {
     'joint_state': st.fixed_dictionaries({
         'position': _single(st.floats(-1.6, 3.2)), 'velocity': _single(st.floats(-10.0, 10.0)),
         'effort': st.one_of(_single(st.floats(-50.0, 50.0)), st.just(()))}),
-    'effort_command': st.fixed_dictionaries({'effort': _single(st.floats(-60.0, 60.0))}),
+    'effort_command': st.fixed_dictionaries({
+        'position': _single(st.floats(-1.6, 3.2)), 'effort': _single(st.floats(-60.0, 60.0))}),
 }
 NAME_POOL = st.sampled_from(['actuator_1', 'actuator_2', 'joint', '', 'Actuator_1', 'x'])
 DEFECT_COUNT, ANY_INDEX = st.integers(0, 3), st.integers(0, 11)
@@ -327,6 +329,7 @@ class Harness:
         self.delivered = self.refusals = 0
         for publisher in list(node.publishers):
             publisher.publish = functools.partial(self.record, publisher.topic_name)
+            publisher.get_subscription_count = lambda: 1  # every output is built and checked
         self.callbacks = {}
         for subscription in node.subscriptions:
             callback = subscription.callback
@@ -475,13 +478,13 @@ def plant_harness(harness):
     """
     Let every plant tick simulate one period, however much wall time passed since the last.
 
-    (The real-time plant advances by the elapsed wall time, up to 0.25 s: on a loaded test
+    (The real-time plant simulates up to the wall time, up to 0.25 s at once: on a loaded test
     machine that would make the cost of a tick, not the fuzz, vary.)
     """
     node = harness.node
 
     def one_period():
-        node.last_tick_ns = node.now_ns() - int(node.period * 1e9)
+        node.simulated_ns = node.now_ns() - node.period_ns
     harness.before_tick = one_period
     return harness
 
@@ -590,12 +593,11 @@ def test_controller_state_and_reference_fuzzed(harness_of, controller_type, sim_
 
 
 def allocator_answers(harness):
-    """Check joint/state and the effort command of its stamp give a force command with it."""
+    """Check an effort command gives a force command with its stamp."""
     node = harness.node
     stamp = node.now_ns()
-    harness.deliver('/joint/state', joint_reading_to_msg(JointReading(0.6, 0.0, 0.0), stamp))
     start = len(harness.sent)
-    harness.deliver('/joint/effort_command', effort_to_msg(2.0, stamp))
+    harness.deliver('/joint/effort_command', effort_to_msg(EffortCommand(2.0, 0.6), stamp))
     forces = harness.published('/actuators/force_command', start)
     assert len(forces) == 1 and not is_safe_output(forces[0])
     assert stamp_to_ns(forces[0].header.stamp) == stamp
@@ -605,17 +607,16 @@ def allocator_answers(harness):
 
 
 def allocator_recent(node):
-    pending = node.pending
-    return (node.state_stamp_ns, pending and pending[0], getattr(node, 'measured_stamp_ns', None))
+    return (node.measured_stamp_ns,)
 
 
 @pytest.mark.parametrize('mode', ['two_norm', 'inf_norm', 'blend', 'preload'])
-def test_allocator_state_and_effort_fuzzed(harness_of, mode):
+def test_allocator_effort_and_actuators_fuzzed(harness_of, mode):
     from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
     build = functools.partial(harness_of, ForceAllocatorNode, allocator_recent,
                               input_timeout=10.0, mode=mode, preload_force=50.0)
     topics = fuzz_callbacks(build, allocator_answers, 150 if mode == 'two_norm' else 60)
-    assert {'/joint/state', '/joint/effort_command'} <= topics
+    assert topics == {'/joint/effort_command', '/actuators/state'}
 
 
 def generator_answers(harness):
@@ -642,7 +643,7 @@ def test_every_subscription_of_every_node_is_fuzzed(make_node):
     covered = {'hydraulic_plant': {'/actuators/force_command'},
                'sensor_fusion': {'/actuators/state'},
                'joint_controller': {'/joint/state', '/joint/reference'},
-               'force_allocator': {'/joint/state', '/joint/effort_command', '/actuators/state'},
+               'force_allocator': {'/joint/effort_command', '/actuators/state'},
                'reference_generator': set()}
     for node_class in NODE_CLASSES:
         harness = Harness(make_node(node_class))

@@ -132,7 +132,8 @@ def test_short_run_reports_every_figure(tmp_path):
 
     compute = report['compute']
     parts = ('fusion_us', 'controller_us', 'allocator_us')
-    for key in (*parts, 'sum_us', 'relay_1_us', 'relay_2_us', 'relay_3_us', 'plant_tick_us'):
+    for key in (*parts, 'sum_us', 'relay_1_us', 'relay_2_us', 'relay_3_us', 'plant_tick_us',
+                'plant_simulate_us'):
         assert 0.0 < compute[key]['median'] <= compute[key]['p99'], key
     # Each sum is timed around the three handlers: its mean is the sum of their means.
     assert compute['sum_us']['mean'] == pytest.approx(
