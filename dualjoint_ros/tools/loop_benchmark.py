@@ -629,7 +629,7 @@ def _wait_for(watch, group, timeout, predicate, after=-1):
 COMPUTE_ROWS = (
     ('fusion_us', 'sensor_fusion on_actuators'),
     ('controller_us', 'joint_controller on_state'),
-    ('allocator_us', 'force_allocator on_effort'),
+    ('allocator_us', 'force_allocator on_actuators + on_effort'),
     ('sum_us', 'sum (fusion + controller + allocator)'),
     ('controller_on_reference_us', 'joint_controller on_reference (once per reference msg)'),
     ('plant_simulate_us', "hydraulic_plant: simulate one period (on the answer's arrival)"),
@@ -665,10 +665,11 @@ def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
     The five node objects are built in a private context (nothing else on its domain) and
     driven in an in-process closed loop: the plant core advances one period with the last force
     command, its sample goes to SensorFusionNode.on_actuators, the joint/state published goes to
-    JointControllerNode.on_state, the effort command to ForceAllocatorNode.on_effort, whose
-    force command closes the loop; the reference comes from
-    ReferenceGeneratorNode at its own rate.  The ring's relays are timed on the same messages.
-    Returns median/p99/mean in microseconds of each handler and of their sum.
+    JointControllerNode.on_state, the sample and the effort command to ForceAllocatorNode
+    (on_actuators: its actuator health check; on_effort), whose force command closes the loop;
+    the reference comes from ReferenceGeneratorNode at its own rate.  The ring's relays are
+    timed on the same messages.  Returns median/p99/mean in microseconds of each handler and of
+    their sum.
     """
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
@@ -722,6 +723,7 @@ def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
             t_2 = clock()
             controller.on_state(joint_state[0])
             t_3 = clock()
+            allocator.on_actuators(sample)
             allocator.on_effort(effort[0])
             t_5 = clock()
             relays[0].on_message(sample)
