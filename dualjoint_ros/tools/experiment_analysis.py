@@ -148,7 +148,7 @@ def samples_from_messages(messages, geometry, end_ns, period_ns):
     truth = _first_by_stamp(messages['/joint/true_state'],
                             lambda msg: float(joint_reading_from_msg(msg).gamma))
     torques = _first_by_stamp(messages['/joint/effort_command'],
-                              lambda msg: effort_from_msg(msg).tau)
+                              lambda msg: float(effort_from_msg(msg).tau))
     forces = _first_by_stamp(messages['/actuators/force_command'], force_command_from_msg)
     previews = sorted(_first_by_stamp(messages['/joint/reference'], reference_from_msg).items())
     starts = [start for start, _ in previews]
