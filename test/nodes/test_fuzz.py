@@ -26,11 +26,8 @@ from builtin_interfaces.msg import Duration, Time
 from hypothesis import given, HealthCheck, settings
 from hypothesis import strategies as st
 import pytest
-import rclpy
-from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
-from ros_helpers import next_domain_id
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
@@ -406,14 +403,6 @@ class Harness:
             self.deliver(topic, msg)
 
 
-@pytest.fixture(scope='module')
-def context():
-    context = Context()
-    rclpy.init(context=context, domain_id=next_domain_id())
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 @pytest.fixture
 def harness_of(context):
     """Return build(node_class, recent, **parameters) -> Harness around a new node."""
@@ -426,20 +415,6 @@ def harness_of(context):
                           start_parameter_services=False, enable_rosout=False)
         return Harness(node, recent)
     return build
-
-
-@pytest.fixture
-def make_node(context):
-    made = []
-
-    def make(node_class, **overrides):
-        params = [Parameter(name, value=value) for name, value in overrides.items()]
-        node = node_class(context=context, parameter_overrides=params)
-        made.append(node)
-        return node
-    yield make
-    for node in made:
-        node.destroy_node()
 
 
 def fuzz_callbacks(build, answers, examples):

@@ -1,0 +1,142 @@
+"""
+The per-sample paths of the plant and the allocator, called directly on a controlled clock.
+
+The plant's real-time stepping: the period after a sample is simulated when the answer
+arrives, the tick only publishes, and a sample is the simulated state at its stamp (checked
+against a second plant core advanced by hand with the same commands and seed).  The truth
+topic is built only while something subscribes.  The allocator takes the Jacobian at the angle
+the effort command carries.
+"""
+
+import time
+
+import pytest
+import rclpy
+from sensor_msgs.msg import JointState
+
+from dualjoint_ros.core.allocation import allocate
+from dualjoint_ros.core.signals import EffortCommand, ForceCommand
+from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
+from dualjoint_ros.nodes.hydraulic_plant import _plant, HydraulicPlantNode
+from msg_adapters import effort_to_msg, force_command_to_msg, is_safe_output, stamp_to_ns
+
+PERIOD_NS = 1_000_000  # the plant at 1 kHz
+COMMAND = (200.0, -100.0)
+
+
+class Recorder:
+    """Stand in for publisher.publish: keep (stamp, position, effort, safe) of each message."""
+
+    def __init__(self, publisher):
+        self.sent = []
+        publisher.publish = self.record
+
+    def record(self, msg):
+        self.sent.append((stamp_to_ns(msg.header.stamp), list(msg.position),
+                          list(msg.effort), is_safe_output(msg)))
+
+
+@pytest.fixture
+def plant(make_node):
+    """Return (node, clock): a 1 kHz plant whose time and timer schedule the test sets."""
+    node = make_node(HydraulicPlantNode, rate_hz=1000.0, input_timeout=10.0)
+    start = node.now_ns()
+    clock = [start]
+    node.now_ns = lambda: clock[0]
+    # The timer's schedule as rcl keeps it: calls on the grid start + k * period.
+    node.timer.time_until_next_call = lambda: PERIOD_NS - (clock[0] - start) % PERIOD_NS
+    return node, clock
+
+
+def measured_lengths(sample):
+    return [sample.measured_rho_1, sample.measured_rho_2]
+
+
+def test_plant_simulates_on_the_answer_and_a_sample_is_the_state_at_its_stamp(plant):
+    node, clock = plant
+    states = Recorder(node.state_publisher)
+    by_hand = _plant(node.params)  # same parameters, same noise seed
+    start = clock[0]
+
+    node.on_timer()  # first sample: one period simulated from rest
+    expected = by_hand.advance(0.0, 0.0, PERIOD_NS * 1e-9)
+    assert states.sent[-1][:2] == (start, measured_lengths(expected))
+
+    clock[0] = start + 300_000  # the answer arrives: the next period is simulated at once
+    node.on_force_command(force_command_to_msg(ForceCommand(*COMMAND), start))
+    expected = by_hand.advance(*COMMAND, PERIOD_NS * 1e-9)
+    assert node.plant.time == pytest.approx(by_hand.time, abs=1e-15)
+    assert node.timing.hits == 1
+
+    clock[0] = start + PERIOD_NS + 50_000  # the tick, 50 us late, only publishes
+    simulated_before = node.plant.time
+    node.on_timer()
+    assert node.plant.time == simulated_before
+    assert states.sent[-1][:2] == (start + PERIOD_NS, measured_lengths(expected))
+
+    clock[0] = start + 2 * PERIOD_NS + 10_000  # no answer: a miss, simulated up to the tick
+    node.on_timer()
+    expected = by_hand.advance(*COMMAND, (PERIOD_NS + 10_000) * 1e-9)
+    assert states.sent[-1][:2] == (clock[0], measured_lengths(expected))
+    assert (node.timing.hits, node.timing.misses) == (1, 1)
+
+
+def test_plant_builds_the_truth_only_while_something_subscribes(plant, context):
+    node, clock = plant
+    truth = Recorder(node.truth_publisher)
+    node.on_timer()
+    assert truth.sent == []
+    listener = rclpy.create_node('truth_listener', context=context)
+    try:
+        listener.create_subscription(JointState, 'joint/true_state', lambda msg: None, 10)
+        deadline = time.monotonic() + 5.0
+        while node.truth_publisher.get_subscription_count() < 1:
+            assert time.monotonic() < deadline, 'the listener was never matched'
+            time.sleep(0.01)
+        clock[0] += PERIOD_NS
+        node.on_timer()
+    finally:
+        listener.destroy_node()
+    sample = node.plant.last_sample
+    j_1, j_2 = node.plant.geometry.jacobian(sample.gamma)
+    assert truth.sent == [(clock[0], [sample.gamma], [j_1 * sample.force_1 + j_2 * sample.force_2],
+                           False)]
+
+
+@pytest.fixture
+def allocator(make_node):
+    node = make_node(ForceAllocatorNode, input_timeout=10.0)
+    return node, Recorder(node.publisher)
+
+
+def guarded(node, topic):
+    """Return the node's subscription callback for topic, with its drop accounting."""
+    return next(sub.callback for sub in node.subscriptions if sub.topic_name == topic)
+
+
+def test_allocator_takes_the_jacobian_at_the_angle_the_command_carries(allocator):
+    node, forces = allocator
+    on_effort = guarded(node, '/joint/effort_command')
+    stamp = node.now_ns()
+    answers = []
+    for index, gamma in enumerate((0.6, 1.2)):
+        on_effort(effort_to_msg(EffortCommand(5.0, gamma), stamp + index))
+        j_1, j_2 = node.geometry.jacobian(gamma)
+        expected = allocate(j_1, j_2, gamma, 5.0, 'two_norm', 510.0)
+        assert forces.sent[-1] == (stamp + index, [], [expected.f_1, expected.f_2], False)
+        answers.append(forces.sent[-1][2])
+    assert answers[0] != answers[1]
+
+
+def test_allocator_drops_a_command_without_angle_unless_it_is_a_safe_output(allocator):
+    node, forces = allocator
+    on_effort = guarded(node, '/joint/effort_command')
+    stamp = node.now_ns()
+    msg = effort_to_msg(EffortCommand(5.0, 0.6), stamp)
+    msg.position = []
+    on_effort(msg)
+    assert forces.sent == []
+    assert node.dropped == {'/joint/effort_command': 1}
+    assert 'position' in node.last_drop
+    on_effort(effort_to_msg(EffortCommand(0.0, float('nan')), stamp, True))
+    assert [sent[1:] for sent in forces.sent] == [([], [0.0, 0.0], True)]  # stamped now
