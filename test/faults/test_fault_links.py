@@ -25,6 +25,7 @@ from fault_support import (
     DIAGNOSTICS_PERIOD_S,
     error_stats,
     finite_everywhere,
+    in_window,
     INPUT_TIMEOUT_NS,
     latched_failures,
     max_pid_integral,
@@ -32,6 +33,7 @@ from fault_support import (
     ms,
     now_ns,
     probe_missed,
+    ReferenceTrack,
     since,
     SINE,
     sine_system,
@@ -55,6 +57,11 @@ SETTLE_S = 0.3
 RMS_BOUND = 15e-3
 MAX_BOUND = 50e-3
 WOUND_UP = 10.0  # N m: the sine needs at most 2 N m of torque; a larger integral is wind-up
+# After a total loss is restored the plant takes commands again once the parameter applies (a
+# service call) and its force loops ramp up from centred valves: for this long the joint cannot
+# follow, and the error may first grow by what the reference travels meanwhile (up to 63 mrad
+# at the sine's peak speed of 0.63 rad/s).
+REACTION_NS = 100_000_000
 # Measured grid, and the settings claimed (and asserted) stable.  The PID's phase margin is
 # 68 deg at its 15 rad/s crossover with the 50 Hz actuator lag (README, design report): a
 # pure delay of 79 ms uses it all, so 40 ms (34 deg) should be stable and 80 ms not.  A lost
@@ -186,6 +193,7 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
                              settled)
     back = back_within(errors, restored, 10e-3)
     after = error_stats(tracking_errors(system, restored, settled))[1]
+    standing = standing_error(system, restored)
     kick = max_torque(system, restored, settled)
     ok_report = system.diagnostics.wait(PLANT, restored,
                                         lambda e: e[2] != DiagnosticStatus.ERROR,
@@ -199,7 +207,8 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
           f'{since(report[0] if report else None, request)} after it; drifted '
           f'{1e3 * drift:.1f} mrad; after restoring: allocator latched {latched}; back '
           f'within 10 mrad by itself {since(back, restored)} after restoring, max error after '
-          f'{1e3 * after:.1f} mrad, peak torque {kick:.2f} N m; PID integral during the '
+          f'{1e3 * after:.1f} mrad (a joint standing still for {REACTION_NS / 1e6:.0f} ms: '
+          f'{1e3 * standing:.1f} mrad), peak torque {kick:.2f} N m; PID integral during the '
           f'outage up to {outage_integral:.2f} N m')
     TABLE.add('link loss 1.0 (total)', alive and safe is not None and back is not None,
               ms(safe - request) if safe else 'never',
@@ -217,12 +226,22 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
     assert lost == 0
     # Both forces missing at once is a common cause (no actuator latched), and the controller
     # held its integral while the plant ignored it (the sine needs 2 N m): the loop comes back
-    # by itself, without overshooting beyond where the joint had drifted.
+    # by itself, without overshooting beyond where the joint had drifted (or, while the force
+    # loops ramp up, where a joint standing still would be).
     assert latched == [], f'the allocator latched {latched} as failed'
     assert outage_integral < WOUND_UP, f'PID integral wound up to {outage_integral:.1f} N m'
     assert back is not None, 'tracking did not come back by itself within 5 s'
-    assert after <= drift + 5e-3, (after, drift)
+    assert after <= max(drift, standing) + 5e-3, (after, drift, standing)
     assert ok_report is not None
+
+
+def standing_error(system, restored_ns):
+    """Return the largest error in REACTION_NS after restored_ns had the joint stood still."""
+    track = ReferenceTrack(system['reference'])
+    samples = in_window(system['truth'], restored_ns, restored_ns + REACTION_NS)
+    references = [track.at(stamp(msg)) for msg in samples]
+    return max((abs(reference - samples[0].position[0]) for reference in references
+                if reference is not None), default=0.0)
 
 
 @pytest.fixture
