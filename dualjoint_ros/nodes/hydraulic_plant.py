@@ -275,7 +275,7 @@ class HydraulicPlantNode(DualJointNode):
         if behind or self.simulated_ns <= (self.timing.stamp_ns or 0):
             self._simulate_until(now)
         self.next_tick_ns = now + (self.timer.time_until_next_call() or self.period_ns)
-        self._sample_out(min(self.simulated_ns, now))
+        self._send_new_sample(min(self.simulated_ns, now))
 
     def _simulate_until(self, time_ns):
         """Real time: advance the simulation to time_ns with the command held (watchdog)."""
@@ -291,7 +291,7 @@ class HydraulicPlantNode(DualJointNode):
         if self.timing.answered:
             return
         if not self.started:
-            self._publish_sample(self.plant.last_sample, self.timing.stamp_ns)
+            self.publish_sample(self.timing.stamp_ns)
             return
         waited = (self.now_ns() - self.timing.sent_ns) * 1e-9
         if waited > self.params['lockstep_timeout']:
@@ -308,15 +308,17 @@ class HydraulicPlantNode(DualJointNode):
         """Lockstep: advance the simulation by elapsed s, publish the sample stamped stamp_ns."""
         command = (0.0, 0.0) if self.command_input.check(self.now_ns()) else self.command
         self.plant.advance(command[0], command[1], elapsed)
-        self._sample_out(stamp_ns)
+        self._send_new_sample(stamp_ns)
 
-    def _sample_out(self, stamp_ns):
+    def _send_new_sample(self, stamp_ns):
         """Publish the simulation's latest sample as the new sample stamped stamp_ns."""
         self.cycles += 1
         self.timing.sample(stamp_ns)
-        self._publish_sample(self.plant.last_sample, stamp_ns)
+        self.publish_sample(stamp_ns)
 
-    def _publish_sample(self, sample, stamp_ns):
+    def publish_sample(self, stamp_ns):
+        """Publish the simulation's latest sample stamped stamp_ns (and /clock in lockstep)."""
+        sample = self.plant.last_sample
         if self.lockstep:
             self.clock_publisher.publish(Clock(clock=stamp_from_ns(stamp_ns)))
         self.timing.sent_ns = self.now_ns()

@@ -716,7 +716,7 @@ def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
             t_s = clock()
             core.advance(command[0], command[1], period)
             t_0 = clock()
-            plant._publish_sample(core.last_sample, stamp)
+            plant.publish_sample(stamp)
             t_1 = clock()
             sample = actuators[0]
             fusion.on_actuators(sample)
