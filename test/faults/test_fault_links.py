@@ -258,23 +258,29 @@ def lockstep(tmp_path):
         running.close()
 
 
-def lockstep_run(truth, effort, start_truth, start_effort):
-    """Return the samples of one plant run: truth by stamp, and the controller's answers."""
-    samples = {}
-    for msg in list(truth)[start_truth:]:
-        if samples and stamp(msg) < max(samples):
-            break  # the next run
-        samples[stamp(msg)] = msg
-    answers = [msg for msg in list(effort)[start_effort:]
-               if msg.frame_id != 'safe_output' and stamp(msg) <= max(samples, default=0)]
-    return samples, answers
+def lockstep_runs(effort):
+    """
+    Return the controller's answers of each plant run, by stamp.
+
+    A run ends where the stamps go back (the plant restarted).  An answer carries the fused
+    angle of its sample (position) and the torque; the probe has long discovered the
+    controller, so it sees every answer of a run, unlike the restarted plant's own samples.
+    """
+    runs, last = [{}], -1
+    for msg in list(effort):
+        if msg.frame_id == 'safe_output':
+            continue
+        if stamp(msg) < last:
+            runs.append({})
+        runs[-1][last := stamp(msg)] = msg
+    return runs
 
 
-def sine_rms(samples, start_ns, end_ns):
+def sine_rms(answers, start_ns, end_ns):
     """Return the RMS tracking error of the lockstep sine (a function of sim time) (rad)."""
     errors = [SINE['offset'] + SINE['amplitude'] * math.sin(
         2 * math.pi * SINE['frequency_hz'] * s * 1e-9) - msg.position[0]
-        for s, msg in samples.items() if start_ns <= s <= end_ns]
+        for s, msg in answers.items() if start_ns <= s <= end_ns]
     return math.sqrt(sum(e * e for e in errors) / len(errors)) if errors else math.nan
 
 
@@ -287,56 +293,56 @@ def test_lockstep_plant_restart_sends_the_clock_back_and_the_loop_resumes(lockst
     assert wait_until(lambda: all(f'/{name}' in lockstep.diagnostics.latest for name in loop),
                       60)
     lockstep.start('hydraulic_plant')
-    truth, effort = lockstep['truth'], lockstep['effort']
-    kill_at, until = 2_000_000_000, 2_000_000_000  # sim time
-    assert wait_until(lambda: truth and stamp(truth[-1]) > kill_at, 90), len(truth)
+    effort = lockstep['effort']
+    until = 2_000_000_000  # sim time: both runs are compared up to here
+    assert wait_until(lambda: max(lockstep_runs(effort)[0], default=0) > until, 90), len(effort)
     plant = lockstep.nodes['hydraulic_plant']
     os.kill(plant.pid, signal.SIGKILL)
     plant.wait(5)
-    first, first_answers = lockstep_run(truth, effort, 0, 0)
-    truth_mark, effort_mark = len(truth), len(effort)
     time.sleep(0.5)
     restart = time.monotonic()
     lockstep.start('hydraulic_plant')
-
-    def second_run():
-        return [msg for msg in truth[truth_mark:] if stamp(msg) <= until]
-    assert wait_until(second_run, 60), 'the restarted plant never published'
-    first_sample = time.monotonic() - restart  # process start, discovery, first answer
-    assert wait_until(lambda: stamp(second_run()[-1]) >= until, 90), len(second_run())
-    second, second_answers = lockstep_run(truth, effort, truth_mark, effort_mark)
-    common = sorted(set(first) & set(second))
-    difference = max((abs(first[s].position[0] - second[s].position[0]) for s in common),
+    assert wait_until(lambda: len(lockstep_runs(effort)) > 1, 60), \
+        'the loop never answered the restarted plant'
+    first_answer = time.monotonic() - restart  # process start, discovery, first answer
+    assert wait_until(lambda: max(lockstep_runs(effort)[1]) >= until, 90), \
+        len(lockstep_runs(effort)[1])
+    first, second = lockstep_runs(effort)[:2]
+    common = sorted(s for s in set(first) & set(second) if s <= until)
+    difference = max((max(abs(first[s].position[0] - second[s].position[0]),
+                          abs(first[s].effort[0] - second[s].effort[0])) for s in common),
                      default=math.nan)
-    start_window = (0, 500_000_000)
-    kick_first = max((abs(msg.effort[0]) for msg in first_answers
-                      if stamp(msg) <= start_window[1]), default=math.nan)
-    kick_second = max((abs(msg.effort[0]) for msg in second_answers
-                       if stamp(msg) <= start_window[1]), default=math.nan)
-    steady = max((abs(msg.effort[0]) for msg in second_answers if stamp(msg) > 1_000_000_000),
+    start_window = 500_000_000
+    kick_first = max((abs(msg.effort[0]) for s, msg in first.items() if s <= start_window),
+                     default=math.nan)
+    kick_second = max((abs(msg.effort[0]) for s, msg in second.items() if s <= start_window),
+                      default=math.nan)
+    steady = max((abs(msg.effort[0]) for s, msg in second.items() if s > 1_000_000_000),
                  default=math.nan)
     rms_first = sine_rms(first, 1_500_000_000, until)
     rms_second = sine_rms(second, 1_500_000_000, until)
     alive = lockstep.alive()
     print(f'\nlockstep restart: sim time back from {max(first) * 1e-9:.3f} s to '
-          f'{min(second) * 1e-9:.3f} s, first sample {first_sample:.1f} s (wall) after the '
-          f'restart; torque in the first 0.5 s '
+          f'{min(second) * 1e-9:.3f} s, first answer {first_answer:.1f} s (wall) after the '
+          f'restart; {len(common)} samples answered in both runs; torque in the first 0.5 s '
           f'{kick_second:.2f} N m (first start {kick_first:.2f}), then <= {steady:.2f} N m; '
           f'RMS over sim 1.5-2 s {1e3 * rms_second:.2f} mrad (first run {1e3 * rms_first:.2f});'
-          f' the two runs differ by <= {1e3 * difference:.3f} mrad')
+          f' the two runs differ by <= {difference:.6f} (rad or N m)')
     TABLE.add('lockstep plant restart (clock jumps back)',
               all(alive.values()) and rms_second < 5e-3, None, None, 0,
               f'start torque {kick_second:.1f} N m (first start {kick_first:.1f}); '
-              f'RMS {1e3 * rms_second:.1f} mrad; runs differ <= {1e3 * difference:.2f} mrad')
+              f'RMS {1e3 * rms_second:.1f} mrad; runs differ <= {difference:.2g} rad or N m')
 
     assert all(alive.values()), alive
     for name in ('effort', 'force', 'joint'):
         assert finite_everywhere(lockstep[name]), name
-    # The probe may discover the restarted plant after the loop has: its first samples lost.
-    assert len(common) > 0.5 * until / 2_000_000, len(common)
+    # The controller answers every sample (500 Hz of sim time); the probe may lose a few
+    # answers (the controller's writer keeps only the latest).
+    assert len(common) >= 0.8 * until / 2_000_000, len(common)
     # No wind-up across the restart: the restart transient (the sine starts at full speed
     # from rest) is no larger than at the first start.
     assert kick_second <= kick_first + 1.0, (kick_second, kick_first)
     assert steady < 5.0, steady  # the sine needs about 1.5 N m
     assert rms_second < 5e-3, f'{1e3 * rms_second:.2f} mrad'
-    assert difference < 5e-3, f'{1e3 * difference:.3f} mrad'
+    # Lockstep repeats sample for sample: the restarted run is the first one again.
+    assert difference == 0.0, f'the two runs differ by up to {difference:.6f}'
