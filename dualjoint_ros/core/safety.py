@@ -1,6 +1,6 @@
-"""Input watchdog: how old the last good input is, and whether it is stale."""
+"""Input watchdog: how old the last good input is, whether it is stale, and how late it ran."""
 
-__all__ = ['InputWatchdog']
+__all__ = ['InputWatchdog', 'CallLateness']
 
 
 class InputWatchdog:
@@ -34,3 +34,26 @@ class InputWatchdog:
         if self.last_ns is None or now_ns - self.last_ns > self.timeout_ns:
             self.tripped = True
         return self.tripped
+
+
+class CallLateness:
+    """The largest lateness (ns) of a periodic call beyond its period, since it was last taken."""
+
+    __slots__ = ('period_ns', 'last_ns', 'largest_ns')
+
+    def __init__(self, period):
+        """Start with no call yet; period in s."""
+        self.period_ns = int(period * 1e9)
+        self.last_ns = None
+        self.largest_ns = 0
+
+    def called(self, now_ns):
+        """Record a call at now_ns (a clock going back, a restarted sim time, counts as 0)."""
+        if self.last_ns is not None:
+            self.largest_ns = max(self.largest_ns, now_ns - self.last_ns - self.period_ns)
+        self.last_ns = now_ns
+
+    def take(self):
+        """Return the largest lateness (s) so far and start again from zero."""
+        largest, self.largest_ns = self.largest_ns, 0
+        return largest * 1e-9

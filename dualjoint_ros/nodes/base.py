@@ -31,7 +31,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from dualjoint_ros.core.geometry import Geometry, GeometryError
 from dualjoint_ros.core.parameters import check_value, Param, ParameterError
-from dualjoint_ros.core.safety import InputWatchdog
+from dualjoint_ros.core.safety import CallLateness, InputWatchdog
 from msg_adapters import diagnostic_array, diagnostic_status, MessageError
 
 # Loop topics: reliable so that `ros2 topic echo`, the recorder and lockstep never lose a
@@ -113,6 +113,7 @@ class DualJointNode(Node):
         self.last_drop = ''
         self.cycles = 0
         self._cycles_at_report = 0
+        self._watchdog_lateness = None  # CallLateness of the watchdog timer, if the node has one
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._post_set_parameters)
         self._diagnostics = self.create_publisher(
@@ -148,6 +149,21 @@ class DualJointNode(Node):
         if self.sim_time:
             return self.get_clock().now().nanoseconds
         return time.time_ns()
+
+    def create_watchdog_timer(self, period, check):
+        """
+        Call check every period s of the node clock, timing how late each call comes.
+
+        A watchdog's promise (a safe output within input_timeout plus one period) holds only
+        while its timer runs on time: the largest lateness beyond the period since the last
+        report goes to /diagnostics as watchdog_late_max_s, so a stalled process shows.
+        """
+        lateness = self._watchdog_lateness = CallLateness(period)
+
+        def timed_check():
+            lateness.called(self.now_ns())
+            check()
+        return self.create_timer(period, timed_check)
 
     def make_watchdog(self):
         """Return an InputWatchdog using the input_timeout parameter."""
@@ -235,6 +251,8 @@ class DualJointNode(Node):
                   'dropped_messages': sum(self.dropped.values())}
         if self.last_drop:
             values['last_drop'] = self.last_drop
+        if self._watchdog_lateness is not None:
+            values['watchdog_late_max_s'] = self._watchdog_lateness.take()
         if level != 'OK':
             self.get_logger().warning(
                 f'{level}: {message}', throttle_duration_sec=LOG_THROTTLE)

@@ -94,7 +94,7 @@ class ForceAllocatorNode(DualJointNode):
         self.subscribe(JointState, 'joint/effort_command', self.on_effort)
         self.subscribe(JointState, 'actuators/state', self.on_actuators)
         self.create_service(Trigger, '~/clear_actuator_faults', self.on_clear_faults)
-        self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
+        self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
     def validate_configuration(self, params):
         """Check the allocation settings with the core (it names the bad one)."""

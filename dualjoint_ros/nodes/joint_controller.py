@@ -97,7 +97,7 @@ class JointControllerNode(DualJointNode):
         self.publisher = self.create_publisher(JointState, 'joint/effort_command', LOOP_QOS)
         self.subscribe(JointTrajectory, 'joint/reference', self.on_reference)
         self.subscribe(JointState, 'joint/state', self.on_state)
-        self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
+        self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
     def validate_configuration(self, params):
         """Refuse settings the controller refuses (it names the setting and its range)."""

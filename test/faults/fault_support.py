@@ -529,12 +529,22 @@ def latched_failures(system, start_ns, end_ns=None):
     return sorted(failed)
 
 
+def reported(system, name, key, start_ns, end_ns):
+    """Return the values of key that node name reported (arrived in [start_ns, end_ns])."""
+    return [float(entry[4][key]) for entry in list(system.diagnostics.history)
+            if entry[1] == f'/{name}' and key in entry[4] and start_ns < entry[0] <= end_ns]
+
+
 def max_pid_integral(system, start_ns, end_ns):
     """Return the largest |PID integral| (N m) the controller reported in [start_ns, end_ns]."""
-    return max((abs(float(entry[4]['pid_integral_n_m']))
-                for entry in list(system.diagnostics.history)
-                if entry[1] == '/joint_controller' and 'pid_integral_n_m' in entry[4]
-                and start_ns < entry[0] <= end_ns), default=0.0)
+    return max((abs(value) for value in reported(
+        system, 'joint_controller', 'pid_integral_n_m', start_ns, end_ns)), default=0.0)
+
+
+def watchdog_late(system, name, start_ns, end_ns):
+    """Return how late (ns) node name's watchdog ran at most, reported in [start_ns, end_ns]."""
+    return int(1e9 * max(reported(system, name, 'watchdog_late_max_s', start_ns, end_ns),
+                         default=0.0))
 
 
 def back_within(errors, after_ns, bound, hold_ns=500_000_000):

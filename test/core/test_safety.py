@@ -1,0 +1,35 @@
+"""The input watchdog and the lateness of the watchdog's own periodic call."""
+
+from dualjoint_ros.core.safety import CallLateness, InputWatchdog
+
+MS = 1_000_000
+
+
+def test_input_is_stale_before_the_first_arrival_and_after_the_timeout():
+    watchdog = InputWatchdog(0.05)
+    assert watchdog.check(0)
+    assert watchdog.arrived(10 * MS)  # ends the stale period
+    assert not watchdog.check(60 * MS)
+    assert watchdog.check(61 * MS)
+    assert watchdog.check(62 * MS)  # latched until the next arrival
+    assert watchdog.arrived(63 * MS) and not watchdog.check(63 * MS)
+
+
+def test_call_lateness_is_the_largest_delay_beyond_the_period_since_the_last_take():
+    lateness = CallLateness(0.01)
+    for now in (0, 10 * MS, 20 * MS, 30 * MS):
+        lateness.called(now)
+    assert lateness.take() == 0.0
+    lateness.called(1_030 * MS)  # a process stalled for a second
+    lateness.called(1_040 * MS)
+    assert abs(lateness.take() - 0.99) < 1e-12
+    lateness.called(1_052 * MS)
+    assert abs(lateness.take() - 0.002) < 1e-12
+
+
+def test_a_clock_going_back_is_no_lateness():
+    lateness = CallLateness(0.01)
+    lateness.called(5_000 * MS)
+    lateness.called(2 * MS)  # a lockstep plant restarted: simulated time jumps back
+    lateness.called(12 * MS)
+    assert lateness.take() == 0.0
