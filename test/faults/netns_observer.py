@@ -48,6 +48,9 @@ def main():
             level = int.from_bytes(status.level, 'little') if isinstance(
                 status.level, bytes) else int(status.level)
             out.write(f'D {now} {level} {status.name} {status.message}\n')
+            for value in status.values:
+                if value.key == 'watchdog_late_max_s':
+                    out.write(f'L {now} {status.name} {value.value}\n')
         out.flush()
 
     def on_truth(msg):

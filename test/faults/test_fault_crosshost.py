@@ -110,7 +110,14 @@ class Observed:
                 entries.append(('D', int(parts[1]), int(parts[2]), parts[3], parts[4]))
             elif parts[0] in 'TEF' and len(parts) == 4:
                 entries.append((parts[0], int(parts[1]), int(parts[2]), float(parts[3])))
+            elif parts[0] == 'L' and len(parts) == 4:
+                entries.append(('L', int(parts[1]), parts[2], float(parts[3])))
         return entries
+
+    def watchdog_late(self, name, after_ns, before_ns):
+        """Return how late (ns) name's watchdog ran at most, reported in the window."""
+        return int(1e9 * max((e[3] for e in self.lines() if e[0] == 'L' and e[2] == name
+                              and after_ns < e[1] < before_ns), default=0.0))
 
     def diagnostics(self, name, level, after_ns):
         """Return the arrival of the first report of name at level after after_ns."""
@@ -192,6 +199,10 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
     plant_stall = max((b - a for a, b in zip(stamps, stamps[1:])), default=0)
     controller_safe = next((e[2] for e in at_loop.arrivals('E', cut, restored) if e[3]), None)
     controller_error = at_loop.diagnostics('/joint_controller', ERROR, cut)
+    # A watchdog that ran late (its process stood still) widens its bound by that much.
+    controller_late = at_loop.watchdog_late(
+        '/joint_controller', cut - 1_000_000_000,
+        (controller_safe or restored) + 1_500_000_000)
     allocator_error = at_loop.diagnostics('/force_allocator', ERROR, cut)
     answers_back = next((e[2] for e in at_loop.arrivals('E', restored) if not e[3]), None)
     truth_back = next((e[1] for e in at_loop.arrivals('T', restored)), None)
@@ -200,7 +211,8 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
           f'{ms(cut_done - cut):.1f} ms), {since(safe, last_command)} after the last command '
           f'arrived; plant ERROR reported after {since(plant_error, cut)}; controller safe '
           f'output {since(controller_safe, cut)} after the cut, '
-          f'{since(controller_safe, last_state)} after the last state arrived; restored: true '
+          f'{since(controller_safe, last_state)} after the last state arrived (its watchdog '
+          f'late by up to {ms(controller_late):.1f} ms); restored: true '
           f'state back after {since(truth_back, restored)}, controller answering after '
           f'{since(answers_back, restored)}')
     TABLE.add('cross-host link cut (veth down 1.5 s)', alive and safe is not None
@@ -218,7 +230,8 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
         (ms(safe - last_command), ms(plant_stall))
     assert plant_error is not None
     assert controller_safe is not None and last_state is not None
-    assert controller_safe - last_state <= SAFE_BOUND_NS, ms(controller_safe - last_state)
+    assert controller_safe - last_state <= SAFE_BOUND_NS + controller_late, \
+        (ms(controller_safe - last_state), ms(controller_late))
     assert controller_error is not None and allocator_error is not None
     assert truth_back is not None and answers_back is not None
     assert answers_back - restored < 5_000_000_000
