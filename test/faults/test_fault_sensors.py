@@ -134,7 +134,13 @@ def baseline(system):
 
 
 def wait_moving_fast(system, sensor, when, timeout=6.0):
-    """Wait until the joint moves fast (and, as asked, away from psi / 2 on one side)."""
+    """
+    Wait until the joint starts moving fast (and, as asked, away from psi / 2 on one side).
+
+    The wait is for the start of such a phase, not any moment in it: a lag injected late in
+    the phase, with the joint already slowing down, may never grow past the threshold (seen
+    in CI, where the fusion then rightly never switched).
+    """
     truth = system['truth']
     half = GEOMETRY.psi / 2.0
     # The side where the rule takes the angle from rho_1 is gamma > psi / 2.
@@ -147,6 +153,7 @@ def wait_moving_fast(system, sensor, when, timeout=6.0):
         if upward:
             return gamma_dot > FAST and gamma > half
         return gamma_dot < -FAST and gamma < half
+    assert wait_until(lambda: not ready(), timeout, 0.002)
     assert wait_until(ready, timeout, 0.002)
 
 
@@ -292,6 +299,8 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
     wrong = first_mode(modes, request, {f'only_{sensor}'}) if detected is None else None
     wrong_report = system.diagnostics.first(
         FUSION, request, lambda e: e[3].startswith(f'rho_{healthy} disagrees'))
+    # A lag shows as fast as the joint moves: when its reading first is 0.02 rad off.
+    visible = first_visibly_off(system, sensor, onset) if mode == 'lag' and onset else None
     print(f'\n{mode} on rho_{sensor} ({when}): detected at fused sample #{detect_samples} '
           f'from the first faulty reading ({detect_plant} plant samples, '
           f'{since(detected, onset)}; {since(detected, request)} after the request); on '
@@ -299,6 +308,8 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
           f'stalls excluded, {len(errors)} samples kept); both sensors again at fused sample '
           f'#{recover_samples} after clearing ({recover_plant} plant samples, '
           f'{since(recovered, clear)} after the request)'
+          + (f'; 0.02 rad off {since(visible, onset)} after the first faulty reading'
+             if mode == 'lag' else '')
           + (f'; fusion ERROR instead: "{error_report[3]}"' if misblamed else '')
           + (f'; fusion blamed rho_{healthy}: "{wrong_report[3] if wrong_report else ""}"'
              if wrong else ''))
@@ -315,13 +326,11 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
     assert not misblamed, f'fusion ERROR instead of using rho_{healthy}: "{error_report[3]}"'
     assert not wrong, (f'the fusion blamed the healthy rho_{healthy} for the {mode} of '
                        f'rho_{sensor}: "{wrong_report[3] if wrong_report else ""}"')
-    assert detected is not None, f'fusion never switched to rho_{healthy} alone'
-    if mode == 'lag' and onset is not None:
-        # A lag shows as fast as the joint moves: its bound counts from the first reading
-        # 0.02 rad off (measured), not from a speed assumed at the injection.
-        visible = first_visibly_off(system, sensor, onset)
-        if visible is not None:
-            detect_bound = fusion_samples(system, onset, visible) + DETECT_SAMPLES + 3
+    assert detected is not None, f'fusion never switched to rho_{healthy} alone' + (
+        f' (the lagging reading was 0.02 rad off {since(visible, onset)} after the first '
+        'faulty one)' if mode == 'lag' else '')
+    if visible is not None:  # a lag: counted from the first reading 0.02 rad off (measured)
+        detect_bound = fusion_samples(system, onset, visible) + DETECT_SAMPLES + 3
     assert detect_samples <= detect_bound, (detect_samples, detect_bound)
     assert set(after) <= {f'only_{healthy}', '?'}, 'fusion went back to the faulty sensor'
     if hold >= 2 * DIAGNOSTICS_PERIOD_S:  # a shorter fault may fall between two 1 Hz reports
