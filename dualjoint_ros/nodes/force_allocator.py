@@ -130,9 +130,18 @@ class ForceAllocatorNode(DualJointNode):
         self.publish(self.publisher, force_command_to_msg, command, stamp)
 
     def on_actuators(self, msg):
-        """Compare the measured forces with the commands that produced them."""
+        """
+        Compare the measured forces with the commands that produced them.
+
+        Under use_sim_time a sample stamped before the last one (a lockstep plant restarted,
+        a new run) starts the fault monitor afresh: latched faults belong to the old run.
+        """
         stamp = stamp_to_ns(msg.header.stamp)
         reading = actuator_reading_from_msg(msg)
+        if self.sim_time and self.measured_stamp_ns is not None \
+                and stamp < self.measured_stamp_ns:
+            self.health.clear()
+            self.measured_stamp_ns = None
         if self.measured_stamp_ns is not None and self.params['fault.auto_detect']:
             self.health.update(self.sent, (reading.force_1, reading.force_2),
                                (stamp - self.measured_stamp_ns) * 1e-9)

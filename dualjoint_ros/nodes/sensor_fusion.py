@@ -5,7 +5,9 @@ actuators/state -> joint/state, computed on arrival, with the stamp of the sampl
 When both length sensors are faulty it publishes nothing (downstream watchdogs then go to their
 safe output) and reports ERROR.  A sample repeated with the stamp already processed (the
 lockstep plant re-sends its sample while it waits for the loop to start) is answered with the
-same joint/state without touching the filters.
+same joint/state without touching the filters; a sample stamped before the last one under
+use_sim_time (a lockstep plant restarted, sending simulated time back) starts the fusion
+afresh, so that a restarted run repeats the first.
 """
 
 from sensor_msgs.msg import JointState
@@ -106,6 +108,10 @@ class SensorFusionNode(DualJointNode):
         stamp = stamp_to_ns(msg.header.stamp)
         reading = actuator_reading_from_msg(msg)
         self.input.arrived(self.now_ns())
+        if self.sim_time and self.last_stamp_ns is not None and stamp < self.last_stamp_ns:
+            self.monitor.reset()
+            self.difference.reset()
+            self.last_stamp_ns = self.last_output = None
         if stamp == self.last_stamp_ns:
             if self.last_output is not None:
                 self.publish(self.publisher, joint_reading_to_msg, self.last_output, stamp)

@@ -5,7 +5,8 @@ The plant's real-time stepping: the period after a sample is simulated when the 
 arrives, the tick only publishes, and a sample is the simulated state at its stamp (checked
 against a second plant core advanced by hand with the same commands and seed).  The truth
 topic is built only while something subscribes.  The allocator takes the Jacobian at the angle
-the effort command carries.
+the effort command carries.  Under use_sim_time, a sample stamped before the last one (a
+lockstep plant restarted) starts the fusion and the allocator's fault monitor afresh.
 """
 
 import time
@@ -15,10 +16,17 @@ import rclpy
 from sensor_msgs.msg import JointState
 
 from dualjoint_ros.core.allocation import allocate
-from dualjoint_ros.core.signals import EffortCommand, ForceCommand
+from dualjoint_ros.core.signals import ActuatorReading, EffortCommand, ForceCommand
 from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
 from dualjoint_ros.nodes.hydraulic_plant import _plant, HydraulicPlantNode
-from msg_adapters import effort_to_msg, force_command_to_msg, is_safe_output, stamp_to_ns
+from dualjoint_ros.nodes.sensor_fusion import SensorFusionNode
+from msg_adapters import (
+    actuator_reading_to_msg,
+    effort_to_msg,
+    force_command_to_msg,
+    is_safe_output,
+    stamp_to_ns,
+)
 
 PERIOD_NS = 1_000_000  # the plant at 1 kHz
 COMMAND = (200.0, -100.0)
@@ -140,3 +148,42 @@ def test_allocator_drops_a_command_without_angle_unless_it_is_a_safe_output(allo
     assert 'position' in node.last_drop
     on_effort(effort_to_msg(EffortCommand(0.0, float('nan')), stamp, True))
     assert [sent[1:] for sent in forces.sent] == [([], [0.0, 0.0], True)]  # stamped now
+
+
+def lockstep_run(geometry, samples=20, period_ns=2_000_000):
+    """Return actuators/state messages of a joint moving at 0.5 rad/s from 0.7 rad."""
+    messages = []
+    for k in range(1, samples + 1):
+        gamma = 0.7 + 0.5 * k * period_ns * 1e-9
+        (rho_1, rho_2), (j_1, j_2) = geometry.lengths(gamma), geometry.jacobian(gamma)
+        messages.append(actuator_reading_to_msg(
+            ActuatorReading(rho_1, rho_2, 0.5 * j_1, 0.5 * j_2, 100.0, -50.0), k * period_ns))
+    return messages
+
+
+def test_fusion_starts_afresh_when_simulated_time_goes_back(make_node):
+    # The finite-difference velocity keeps history: without the fresh start, the first sample
+    # of the restarted run would carry the old run's velocity.
+    node = make_node(SensorFusionNode, use_sim_time=True, velocity_method='filtered_difference')
+    outputs = []
+    node.publisher.publish = lambda msg: outputs.append(
+        (stamp_to_ns(msg.header.stamp), *msg.position, *msg.velocity, *msg.effort))
+    run = lockstep_run(node.geometry)
+    for msg in run + run:  # the plant restarted: the same run again from the first stamp
+        node.on_actuators(msg)
+    first, second = outputs[:len(run)], outputs[len(run):]
+    assert len(second) == len(run)
+    assert second == first
+    assert first[-1][2] != first[0][2]  # the velocity filter ran
+
+
+def test_allocator_fault_monitor_starts_afresh_when_simulated_time_goes_back(make_node):
+    node = make_node(ForceAllocatorNode, use_sim_time=True, input_timeout=10.0)
+    run = lockstep_run(node.geometry)
+    for msg in run:
+        node.on_actuators(msg)
+    node.health.failed[0] = True  # latched during the old run
+    node.on_actuators(run[-1])  # the same stamp again: still the old run
+    assert node.detected_failures() == ['actuator_1']
+    node.on_actuators(run[0])  # stamped before the last: a new run
+    assert node.detected_failures() == []
