@@ -69,6 +69,12 @@ FROZEN_NS = 500_000_000
 # The watchdog whose safe output each topic carries; a report follows within this long.
 WATCHDOG_OF = {'effort': 'joint_controller', 'force': 'force_allocator'}
 REPORT_NS = int(1.5e9 * DIAGNOSTICS_PERIOD_S)
+# Plant samples the probe may miss after a restart (counted from the loop closing again, a
+# few thousand samples): seen twice in CI, 1 and 2 samples, each time right after a restart on
+# a heavily loaded machine.  The loss is between the plant and the probe, a reader outside the
+# loop; the plant's writers keep 10 samples for repair, and Fast DDS asks for a repair only at
+# its next heartbeat.  More than a few is still a failure.
+RESTART_PROBE_LOSS = 5
 # The output that shows a restarted node is back, and the nodes whose watchdogs go safe.
 FIRST_OUTPUT = {'sensor_fusion': 'joint', 'joint_controller': 'effort',
                 'force_allocator': 'force', 'reference_generator': 'reference',
@@ -208,7 +214,7 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
         assert safe_outputs_seen['force'] is not None
         assert safe_outputs_seen['force'] - killed <= SAFE_BOUND_NS + late['force'], \
             (ms(safe_outputs_seen['force'] - killed), ms(late['force']))
-    assert lost == 0
+    assert lost <= RESTART_PROBE_LOSS, lost
     assert outage_integral < WOUND_UP, \
         f'the PID integral wound up to {outage_integral:.1f} N m while {name} was dead'
     assert latched == [], f'after {name} came back the allocator latched {latched} as failed'
