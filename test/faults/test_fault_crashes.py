@@ -72,8 +72,9 @@ REPORT_NS = int(1.5e9 * DIAGNOSTICS_PERIOD_S)
 # Plant samples the probe may miss after a restart (counted from the loop closing again, a
 # few thousand samples): seen twice in CI, 1 and 2 samples, each time right after a restart on
 # a heavily loaded machine.  The loss is between the plant and the probe, a reader outside the
-# loop; the plant's writers keep 10 samples for repair, and Fast DDS asks for a repair only at
-# its next heartbeat.  More than a few is still a failure.
+# loop; the plant's writers keep 10 samples (20 ms) for repair, while a Fast DDS writer sends
+# the heartbeat that starts one every 3 s or after a send buffer of data (read in its source).
+# More than a few is still a failure.
 RESTART_PROBE_LOSS = 5
 # The output that shows a restarted node is back, and the nodes whose watchdogs go safe.
 FIRST_OUTPUT = {'sensor_fusion': 'joint', 'joint_controller': 'effort',
