@@ -350,7 +350,7 @@ def test_lockstep_plant_restart_sends_the_clock_back_and_the_loop_resumes(lockst
     assert steady < 5.0, steady  # the sine needs about 1.5 N m
     assert rms_second < 5e-3, f'{1e3 * rms_second:.2f} mrad'
     # Lockstep repeats sample for sample: the restarted run is the first one again, exactly
-    # in 16 of 17 runs.  Once (CI, cause not found) the answers differed by up to 0.10, which
+    # in 25 of 26 runs.  Once (CI, cause not found) the answers differed by up to 0.10, which
     # can only have been torque (N m): an angle 0.1 rad off would have moved the PID's torque
     # by hundreds of N m.  The bounds are far below what a restart that kept state from the
     # old run, or a wound-up integral, gives.
