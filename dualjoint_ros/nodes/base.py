@@ -150,6 +150,14 @@ class DualJointNode(Node):
             return self.get_clock().now().nanoseconds
         return time.time_ns()
 
+    def simulated_time_went_back(self, stamp_ns, last_stamp_ns):
+        """
+        Return True when, under use_sim_time, a sample stamped stamp_ns precedes the last one.
+
+        That is a lockstep plant restarted: a new run, which the loop nodes start afresh.
+        """
+        return self.sim_time and last_stamp_ns is not None and stamp_ns < last_stamp_ns
+
     def create_watchdog_timer(self, period, check):
         """
         Call check every period s of the node clock, timing how late each call comes.

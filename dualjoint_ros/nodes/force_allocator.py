@@ -138,8 +138,7 @@ class ForceAllocatorNode(DualJointNode):
         """
         stamp = stamp_to_ns(msg.header.stamp)
         reading = actuator_reading_from_msg(msg)
-        if self.sim_time and self.measured_stamp_ns is not None \
-                and stamp < self.measured_stamp_ns:
+        if self.simulated_time_went_back(stamp, self.measured_stamp_ns):
             self.health.clear()
             self.measured_stamp_ns = None
         if self.measured_stamp_ns is not None and self.params['fault.auto_detect']:

@@ -135,7 +135,7 @@ class JointControllerNode(DualJointNode):
         stamp = stamp_to_ns(msg.header.stamp)
         reading = joint_reading_from_msg(msg)
         self.state_input.arrived(self.now_ns())
-        if self.sim_time and self.last_stamp_ns is not None and stamp < self.last_stamp_ns:
+        if self.simulated_time_went_back(stamp, self.last_stamp_ns):
             self._restart_from(stamp)
         if self.sim_time and (self.reference is None or self.reference.end_ns < stamp):
             self.waiting = (stamp, reading)

@@ -108,7 +108,7 @@ class SensorFusionNode(DualJointNode):
         stamp = stamp_to_ns(msg.header.stamp)
         reading = actuator_reading_from_msg(msg)
         self.input.arrived(self.now_ns())
-        if self.sim_time and self.last_stamp_ns is not None and stamp < self.last_stamp_ns:
+        if self.simulated_time_went_back(stamp, self.last_stamp_ns):
             self.monitor.reset()
             self.difference.reset()
             self.last_stamp_ns = self.last_output = None
