@@ -1,5 +1,6 @@
 """Test helpers: an isolated DDS domain per test, processes always cleaned up, a probe node."""
 
+import contextlib
 import itertools
 import os
 import signal
@@ -20,6 +21,20 @@ def next_domain_id():
 def executable(name):
     """Return the installed executable of dualjoint_ros, found as ros2 run finds it."""
     return os.path.join(get_package_prefix('dualjoint_ros'), 'lib', 'dualjoint_ros', name)
+
+
+@contextlib.contextmanager
+def private_context(domain_id):
+    """Yield an rclpy Context initialised on domain_id; shut it down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 class Processes:

@@ -4,10 +4,9 @@ import math
 from pathlib import Path
 
 import pytest
-import rclpy
-from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
+from ros_helpers import private_context
 import yaml
 
 from dualjoint_ros.core.parameters import ParameterError
@@ -20,23 +19,9 @@ CONFIG = ROOT / 'config' / 'dualjoint.yaml'
 
 @pytest.fixture
 def context(domain_id):
-    context = Context()
-    rclpy.init(context=context, domain_id=domain_id)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
-@pytest.fixture
-def make_node(context):
-    made = []
-
-    def make(node_class, **kwargs):
-        node = node_class(context=context, **kwargs)
-        made.append(node)
-        return node
-    yield make
-    for node in made:
-        node.destroy_node()
+    """Return a context per test on the test's domain, where the probe reaches its services."""
+    with private_context(domain_id) as context:
+        yield context
 
 
 @pytest.mark.parametrize('node_class', NODE_CLASSES, ids=lambda c: c.NODE_NAME)
