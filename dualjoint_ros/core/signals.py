@@ -4,7 +4,6 @@ Plain values exchanged between the nodes, independent of any message type.
 msg_adapters converts ROS messages to and from these; the core and the node logic see only them.
 """
 
-from bisect import bisect_right
 from dataclasses import dataclass
 
 __all__ = ['ActuatorReading', 'EffortCommand', 'ForceCommand', 'JointReading', 'ReferencePoint',
@@ -34,7 +33,7 @@ class JointReading:
 
 @dataclass(frozen=True, slots=True)
 class ReferencePoint:
-    """Desired joint angle (rad), velocity (rad/s) and acceleration (rad/s^2)."""
+    """Desired joint angle (rad), velocity (rad/s) and acceleration (rad/s^2; None: not given)."""
 
     position: float
     velocity: float
@@ -51,36 +50,16 @@ class ReferencePoint:
 @dataclass(frozen=True, slots=True)
 class ReferencePreview:
     """
-    The reference over a short horizon: points at absolute times start_ns + offsets_ns[i].
+    One joint/reference message: waypoints at absolute times start_ns + offsets_ns[i].
 
-    Offsets are increasing and start at 0.  Evaluating at a time that is one of the points
-    returns that point exactly, whichever message of an overlapping sequence it comes from:
-    this is what makes lockstep runs repeat sample for sample.
+    start_ns 0 means "start on receipt"; offsets are >= 0 and increasing.  A waypoint's
+    velocity and acceleration are None where the message leaves them out.  How waypoints
+    are interpolated is core.reference_track's job.
     """
 
     start_ns: int
     offsets_ns: tuple
     points: tuple
-
-    def at(self, time_ns, max_extrapolation):
-        """
-        Return the reference at time_ns: the last point not after it, extrapolated.
-
-        Extrapolation (constant acceleration) covers at most max_extrapolation s past the
-        last point; a time before the first point gets the first point.
-        """
-        index = bisect_right(self.offsets_ns, time_ns - self.start_ns) - 1
-        if index < 0:
-            return self.points[0]
-        ahead = (time_ns - self.start_ns - self.offsets_ns[index]) * 1e-9
-        if ahead == 0.0:
-            return self.points[index]
-        return self.points[index].extrapolated(min(ahead, max_extrapolation))
-
-    @property
-    def end_ns(self):
-        """Return the absolute time of the last point."""
-        return self.start_ns + self.offsets_ns[-1]
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,16 +1,24 @@
 """
 joint_controller node: PD, robust-servomechanism PID (eq. 17) or H-infinity lead (eq. 22).
 
-joint/state (+ the latest joint/reference) -> joint/effort_command, computed on arrival of each
-joint/state, stamped with that sample's stamp and carrying its joint angle (position), so the
-allocator needs nothing else for the Jacobian of the same sample. The reference is evaluated
-at the sample's stamp from the latest joint/reference preview (exact at its grid points,
-extrapolated with velocity and acceleration between them), so the reference rate adds no lag.
-The PID integral is held while the torque measured in joint/state misses the command
-(AppliedTorqueMonitor: force limits, a dead allocator, centred valves). Watchdog: a stale
-joint/state or joint/reference gives zero torque (ERROR on /diagnostics), published as a safe
-output (header.frame_id ``safe_output``, stamped now, without an angle: it answers no sample);
-fresh input resets the controller state and control resumes.
+joint/state (+ the trajectory on joint/reference) -> joint/effort_command, computed on arrival of
+each joint/state, stamped with that sample's stamp and carrying its joint angle (position), so
+the allocator needs nothing else for the Jacobian of the same sample.  joint/reference takes
+trajectories as joint_trajectory_controller does (core.reference_track): waypoints at
+header.stamp + time_from_start (stamp zero: start on receipt), interpolated linear, cubic or
+quintic by the fields given, led to from the current reference, held at the last point; a new
+trajectory replaces the old one from its start time; one that would break the trajectory.*
+limits is refused (counted, named on /diagnostics) and changes nothing.  The reference
+generator's one-point messages are followed between messages by a short extrapolation.
+
+The controller never lets go because of its reference: with none received yet it holds the
+angle it measures first, and when the reference ends or stops arriving it holds the last
+reference position with zero velocity (WARN on /diagnostics with the held angle).  The PID
+integral is held while the torque measured in joint/state misses the command
+(AppliedTorqueMonitor) and is clamped by the law's anti-windup.  Watchdog: only a stale
+joint/state gives the safe output (header.frame_id ``safe_output``, stamped now, without an
+angle: it answers no sample), ERROR on /diagnostics; fresh input resets the controller state
+and control resumes.
 """
 
 import math
@@ -28,11 +36,22 @@ from dualjoint_ros.core.control_law import (
     JointController,
 )
 from dualjoint_ros.core.parameters import Param, ParameterError
-from dualjoint_ros.core.signals import EffortCommand
-from dualjoint_ros.nodes.base import DualJointNode, INPUT_TIMEOUT, LOOP_QOS, run
+from dualjoint_ros.core.reference_track import (
+    ReferenceTrack,
+    TrajectoryLimits,
+    TrajectoryLimitsError,
+    TrajectoryRefusedError,
+)
+from dualjoint_ros.core.signals import EffortCommand, ReferencePoint
+from dualjoint_ros.nodes.base import (
+    DualJointNode,
+    GEOMETRY_PARAMS,
+    INPUT_TIMEOUT,
+    LOOP_QOS,
+    run,
+)
 from msg_adapters import effort_to_msg, joint_reading_from_msg, reference_from_msg, stamp_to_ns
 
-MAX_EXTRAPOLATION = 0.05  # s beyond the preview's last point; later, the reference is held
 WATCHDOG_PERIOD = 0.01  # s: how often stale inputs are checked for
 NOMINAL_PERIOD = 0.002  # s: sample period assumed until two samples have arrived
 SAFE_EFFORT = EffortCommand(0.0, math.nan)  # zero torque, no angle: answers no sample
@@ -53,11 +72,27 @@ def _controller_settings(params):
     return {setting: params[name] for name, setting in SETTINGS.items()}
 
 
+def _trajectory_limits(params):
+    """
+    Return the TrajectoryLimits of the trajectory.* parameters (ParameterError if refused).
+
+    The angle range is (0, psi), where both actuators carry load, less angle_margin at each
+    end (each actuator is singular at its own dead centre).
+    """
+    margin, psi = params['trajectory.angle_margin'], params['geometry.psi']
+    try:
+        return TrajectoryLimits(params['trajectory.max_velocity'],
+                                params['trajectory.max_acceleration'], margin, psi - margin)
+    except TrajectoryLimitsError as error:
+        raise ParameterError(f'trajectory.angle_margin {margin:g} rad leaves no angle range '
+                             f'within (0, geometry.psi = {psi:g}) rad: {error}') from None
+
+
 class JointControllerNode(DualJointNode):
     """Close the joint position loop with the selected law, live-tunable and bumpless."""
 
     NODE_NAME = 'joint_controller'
-    PARAMS = (
+    PARAMS = GEOMETRY_PARAMS + (
         Param('controller_type', 'pid', 'Control law: PD baseline, PID of eq. (17) or '
               'H-infinity lead of eq. (22); switching is bumpless', choices=CONTROLLER_TYPES),
         Param('inertia_estimate', 0.71, 'Inertia estimate I_hat used by every law [paper]',
@@ -74,6 +109,15 @@ class JointControllerNode(DualJointNode):
         Param('anti_windup.torque_tolerance', 2.0, 'PID integral held while the measured '
               'joint torque (joint/state effort) misses the command by more than this + 30 % '
               'for 20 ms [estimate]', 'N m', low=0.01, high=10000.0),
+        Param('trajectory.max_velocity', 5.0, 'Trajectories asking a faster joint are refused '
+              '[estimate: the 0.3 m/s no-load piston speed over the largest moment arm, 0.06 m, '
+              'is 5 rad/s]', 'rad/s', low=0.01, high=100.0),
+        Param('trajectory.max_acceleration', 120.0, 'Trajectories asking more are refused '
+              '[estimate: the attainable 41 N m over the lightest load of the paper, 0.36 kg m^2, '
+              'is 114 rad/s^2]', 'rad/s^2', low=0.01, high=100000.0),
+        Param('trajectory.angle_margin', 0.0873, 'Trajectories must keep this far inside '
+              '(0, geometry.psi), where both actuators carry load (5 deg)', 'rad', low=0.0,
+              high=1.5),
         INPUT_TIMEOUT,
     )
 
@@ -85,8 +129,12 @@ class JointControllerNode(DualJointNode):
         self.applied = AppliedTorqueMonitor(self.params['anti_windup.torque_tolerance'])
         self.held_samples = 0
         self.state_input = self.make_watchdog()
-        self.reference_input = self.make_watchdog()
-        self.reference = None
+        self.track = ReferenceTrack(_trajectory_limits(self.params))
+        self.reference_received_ns = None
+        self.refused = 0
+        self.last_refusal = ''
+        self.last_reading = None  # the last JointReading answered: a new trajectory's start
+        self.final_error = None  # error at the first held sample of the latest trajectory
         self.waiting = None  # lockstep: (stamp, reading) of a sample awaiting its reference
         self.last_stamp_ns = None
         self.safe = True
@@ -95,12 +143,14 @@ class JointControllerNode(DualJointNode):
         self.error_count = 0
         self.limit_hits = 0
         self.publisher = self.create_publisher(JointState, 'joint/effort_command', LOOP_QOS)
-        self.subscribe(JointTrajectory, 'joint/reference', self.on_reference)
+        self.reference_topic = self.subscribe(
+            JointTrajectory, 'joint/reference', self.on_reference).topic_name
         self.subscribe(JointState, 'joint/state', self.on_state)
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
     def validate_configuration(self, params):
-        """Refuse settings the controller refuses (it names the setting and its range)."""
+        """Refuse settings the controller or the trajectory limits refuse (naming them)."""
+        _trajectory_limits(params)
         try:
             JointController(**_controller_settings(params), sample_period=NOMINAL_PERIOD)
         except ControllerConfigError as error:
@@ -113,13 +163,25 @@ class JointControllerNode(DualJointNode):
             self.controller.configure(**settings)
         self.applied.tolerance = self.params['anti_windup.torque_tolerance']
         self.state_input.set_timeout(self.params['input_timeout'])
-        self.reference_input.set_timeout(self.params['input_timeout'])
+        self.track.limits = _trajectory_limits(self.params)  # for the trajectories to come
 
     def on_reference(self, msg):
-        """Keep the latest reference preview; answer a sample that was waiting for it."""
-        self.reference = reference_from_msg(msg)
-        self.reference_input.arrived(self.now_ns())
-        if self.waiting is not None and self.reference.end_ns >= self.waiting[0]:
+        """Take a trajectory (refused: counted and reported); answer a sample waiting for it."""
+        preview = reference_from_msg(msg)
+        now = self.now_ns()
+        reading = self.last_reading
+        measured = None if reading is None else ReferencePoint(reading.gamma, reading.gamma_dot,
+                                                               0.0)
+        try:
+            self.track.accept(preview, now, measured)
+        except TrajectoryRefusedError as error:
+            self.refused += 1
+            self.last_refusal = f'refused trajectory: {error}'
+            self.drop(self.reference_topic, self.last_refusal)
+            return
+        self.reference_received_ns = now
+        self.final_error = None
+        if self.waiting is not None and self.track.covers(self.waiting[0]):
             stamp, reading = self.waiting
             self.waiting = None
             self.answer(stamp, reading)
@@ -137,7 +199,7 @@ class JointControllerNode(DualJointNode):
         self.state_input.arrived(self.now_ns())
         if self.simulated_time_went_back(stamp, self.last_stamp_ns):
             self._restart_from(stamp)
-        if self.sim_time and (self.reference is None or self.reference.end_ns < stamp):
+        if self.sim_time and not self.track.covers(stamp):
             self.waiting = (stamp, reading)
             return
         self.answer(stamp, reading)
@@ -151,15 +213,10 @@ class JointControllerNode(DualJointNode):
         """
         self.safe = True
         self.waiting = None
-        if self.reference is not None and self.reference.start_ns > stamp:
-            self.reference = None
+        self.track.forget_after(stamp)
 
     def answer(self, stamp, reading):
         """Run the control law for one sample and publish its torque with the sample's stamp."""
-        now = self.now_ns()
-        if not self.sim_time and self.reference_input.check(now):
-            self._go_safe(now)
-            return
         if self.safe:
             self.controller.reset()
             self.applied.reset()
@@ -169,7 +226,9 @@ class JointControllerNode(DualJointNode):
         self.last_stamp_ns = stamp
         following = self.applied.update(self.controller.last_output.torque, reading.torque, dt)
         self.held_samples += not following
-        reference = self.reference.at(stamp, MAX_EXTRAPOLATION)
+        if self.track.current is None:  # no reference yet: hold where the joint is
+            self.track.hold(reading.gamma, stamp)
+        reference = self.track.sample(stamp)
         output = self.controller.step(
             reference.position, reference.velocity, reference.acceleration,
             reading.gamma, reading.gamma_dot, dt, not following)
@@ -178,20 +237,16 @@ class JointControllerNode(DualJointNode):
         self.error_square_sum += output.error * output.error
         self.error_count += 1
         self.limit_hits += output.saturated
+        self.last_reading = reading
+        if self.final_error is None and self.track.holding(stamp):
+            self.final_error = output.error
         self.publish(self.publisher, effort_to_msg, EffortCommand(output.torque, reading.gamma),
                      stamp)
 
     def on_watchdog(self):
-        """
-        Command zero torque while joint/state or joint/reference is stale.
-
-        Under use_sim_time the reference's freshness is its coverage of the sample (a sample
-        beyond the preview waits for it), not its age in simulated time, which a slow
-        reference process would otherwise turn into a spurious reset of the controller.
-        """
+        """Send the safe output while joint/state is stale (a stale reference is held instead)."""
         now = self.now_ns()
-        if self.state_input.check(now) or (
-                not self.sim_time and self.reference_input.check(now)):
+        if self.state_input.check(now):
             self._go_safe(now)
 
     def _go_safe(self, now_ns):
@@ -200,23 +255,40 @@ class JointControllerNode(DualJointNode):
             self.publish(self.publisher, effort_to_msg, SAFE_EFFORT, now_ns, True)
 
     def diagnostic_report(self, now_ns):
-        """Report the tracking error, torque-limit hits and the input ages."""
+        """Report the tracking error, the trajectory's progress or hold, and the input ages."""
         rms = math.sqrt(self.error_square_sum / self.error_count) if self.error_count else 0.0
         self.error_square_sum, self.error_count = 0.0, 0
-        ages = {name: watch.age(now_ns) for name, watch in (
-            ('state', self.state_input), ('reference', self.reference_input))}
+        state_age = self.state_input.age(now_ns)
+        reference_age = (None if self.reference_received_ns is None
+                         else (now_ns - self.reference_received_ns) * 1e-9)
         values = {'controller_type': self.controller.controller_type,
                   'tracking_error_rad': self.last_error, 'tracking_error_rms_rad': rms,
                   'torque_limit_hits': self.limit_hits,
                   'pid_integral_n_m': self.controller.integral,
                   'integral_held_samples': self.held_samples,
-                  **{f'{name}_input_age_s': 'never' if age is None else age
-                     for name, age in ages.items()}}
-        stale = [name for name, watch in (
-            ('joint/state', self.state_input), ('joint/reference', self.reference_input))
-            if watch.check(now_ns)]
-        if stale:
-            return 'ERROR', f'zero torque: {" and ".join(stale)} stale or never received', values
+                  'state_input_age_s': 'never' if state_age is None else state_age,
+                  'reference_input_age_s': 'never' if reference_age is None else reference_age,
+                  'refused_trajectories': self.refused}
+        if self.last_refusal:
+            values['last_refused_trajectory'] = self.last_refusal
+        if self.state_input.check(now_ns):
+            return 'ERROR', ('safe output (valves centred): joint/state stale or never '
+                             'received'), values
+        trajectory, stamp = self.track.current, self.last_stamp_ns
+        if trajectory is None or stamp is None:
+            return 'OK', 'waiting for the first joint/state', values
+        held = self.track.sample(stamp).position
+        if self.reference_received_ns is None:
+            values['held_angle_rad'] = held
+            return 'WARN', f'holding {held:.4f} rad: no reference received', values
+        values['trajectory_points'] = len(trajectory.points)
+        values['trajectory_next_point'] = trajectory.next_point(stamp)
+        values['trajectory_time_left_s'] = max(trajectory.end_ns - stamp, 0) * 1e-9
+        if self.track.holding(stamp) and self.final_error is not None:
+            values['held_angle_rad'] = held
+            values['trajectory_final_error_rad'] = self.final_error
+            return 'WARN', (f'holding {held:.4f} rad: the reference ended (final error '
+                            f'{self.final_error * 1e3:.2f} mrad)'), values
         if not self.applied.following:
             return 'WARN', ('integral held: the measured joint torque misses the command '
                             '(force limits, or the allocator or the plant not actuating)'), values

@@ -1,0 +1,319 @@
+"""
+Waypoint trajectories interpreted as joint_trajectory_controller interprets them.
+
+A trajectory message (``signals.ReferencePreview``) holds waypoints at start + time_from_start;
+a start of 0 means "start on receipt".  Between waypoints the reference is a polynomial chosen
+by what the waypoints give, as ros2_controllers' joint_trajectory_controller does:
+
+- positions only: linear (velocity = the segment's slope, acceleration 0);
+- positions and velocities: cubic Hermite;
+- positions, velocities and accelerations: quintic Hermite.
+
+If the first waypoint lies after the start, a segment of the same kind leads to it from the
+state the reference had at the start (the trajectory in force then, or the measured state when
+there was none), so a new trajectory never makes the reference jump.  After the last waypoint
+the reference is extrapolated with constant acceleration for at most ``EXTRAPOLATION`` s (so a
+stream of one-point messages, as the reference generator sends, is followed between messages),
+then held: the position reached, zero velocity and acceleration.  A new trajectory replaces the
+one before from its start time (``ReferenceTrack``).
+
+A trajectory that would leave the joint's limits (|velocity|, |acceleration|, the angle range
+where both actuators carry load) is refused with ``TrajectoryRefusedError`` naming the waypoint
+and the limit, and changes nothing.  The check samples every segment at its ends and
+``CHECK_SAMPLES - 1`` inner points (a planner's waypoints are dense enough that extremes
+between those are within the sampling's resolution).  Linear segments have no acceleration
+between waypoints; their corners (a step in velocity) are not checked against
+max_acceleration: the controller's torque limit bounds what they ask.
+
+Evaluating at a waypoint's time returns that waypoint's values exactly (a segment's polynomial
+at its start is its first waypoint), so lockstep runs, where the generator sends one point per
+sample, repeat sample for sample.
+"""
+
+from bisect import bisect_right
+from dataclasses import dataclass
+
+from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
+from dualjoint_ros.core.validation import at_least, finite_number, positive_number
+
+__all__ = ['CHECK_SAMPLES', 'EXTRAPOLATION', 'ReferenceTimeline', 'ReferenceTrack', 'Trajectory',
+           'TrajectoryLimits', 'TrajectoryLimitsError', 'TrajectoryRefusedError']
+
+EXTRAPOLATION = 0.05
+"""s of constant-acceleration extrapolation after the last waypoint, before the hold."""
+
+CHECK_SAMPLES = 8
+"""Each segment is checked against the limits at CHECK_SAMPLES + 1 evenly spaced times."""
+
+_NS = 1e-9
+
+
+class TrajectoryRefusedError(ValueError):
+    """A trajectory message is refused: the text says which waypoint breaks which limit."""
+
+
+class TrajectoryLimitsError(ValueError):
+    """A trajectory limit setting is outside its allowed values."""
+
+
+@dataclass(frozen=True, slots=True)
+class TrajectoryLimits:
+    """Joint limits a trajectory must keep: rad/s, rad/s^2, and the angle range [rad, rad]."""
+
+    max_velocity: float
+    max_acceleration: float
+    min_angle: float
+    max_angle: float
+
+    def __post_init__(self):
+        """Check that the limits are positive and the angle range is not empty."""
+        positive_number('max_velocity', self.max_velocity, TrajectoryLimitsError, ' rad/s')
+        positive_number('max_acceleration', self.max_acceleration, TrajectoryLimitsError,
+                        ' rad/s^2')
+        finite_number('min_angle', self.min_angle, TrajectoryLimitsError, ' rad')
+        at_least('max_angle', self.max_angle, self.min_angle, TrajectoryLimitsError, ' rad',
+                 strict=True)
+
+    def problem(self, point):
+        """Return what in ReferencePoint point breaks a limit, or '' if nothing does."""
+        if not self.min_angle <= point.position <= self.max_angle:
+            return (f'position {point.position:.4f} rad is outside [{self.min_angle:.4f}, '
+                    f'{self.max_angle:.4f}] rad, where both actuators carry load')
+        if abs(point.velocity) > self.max_velocity:
+            return (f'|velocity| {abs(point.velocity):.4f} rad/s exceeds max_velocity '
+                    f'{self.max_velocity:g} rad/s')
+        if abs(point.acceleration) > self.max_acceleration:
+            return (f'|acceleration| {abs(point.acceleration):.4f} rad/s^2 exceeds '
+                    f'max_acceleration {self.max_acceleration:g} rad/s^2')
+        return ''
+
+
+def _hermite(kind, start, end, duration):
+    """
+    Return the coefficients c_0..c_5 in s of the segment from start to end (ReferencePoints).
+
+    Linear: through both positions; cubic: positions and velocities; quintic: also the
+    accelerations (the standard Hermite forms joint_trajectory_controller uses).
+    """
+    p0, p1, d = start.position, end.position, duration  # d: the segment's duration (s)
+    if kind == 'linear':
+        return (p0, (p1 - p0) / d, 0.0, 0.0, 0.0, 0.0)
+    v0, v1 = start.velocity, end.velocity
+    if kind == 'cubic':
+        return (p0, v0, (3.0 * (p1 - p0) - (2.0 * v0 + v1) * d) / d ** 2,
+                (2.0 * (p0 - p1) + (v0 + v1) * d) / d ** 3, 0.0, 0.0)
+    a0, a1 = start.acceleration, end.acceleration
+    return (p0, v0, 0.5 * a0,
+            (20.0 * (p1 - p0) - (8.0 * v1 + 12.0 * v0) * d - (3.0 * a0 - a1) * d ** 2)
+            / (2.0 * d ** 3),
+            (30.0 * (p0 - p1) + (14.0 * v1 + 16.0 * v0) * d + (3.0 * a0 - 2.0 * a1) * d ** 2)
+            / (2.0 * d ** 4),
+            (12.0 * (p1 - p0) - 6.0 * (v1 + v0) * d - (a0 - a1) * d ** 2) / (2.0 * d ** 5))
+
+
+def _evaluate(c, s):
+    """Return the ReferencePoint of polynomial c at s seconds into its segment."""
+    c0, c1, c2, c3, c4, c5 = c
+    return ReferencePoint(
+        c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5)))),
+        c1 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5))),
+        2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5)))
+
+
+def _kind(preview):
+    """Return 'linear', 'cubic' or 'quintic' from the fields every waypoint gives."""
+    with_velocity = [point.velocity is not None for point in preview.points]
+    with_acceleration = [point.acceleration is not None for point in preview.points]
+    if any(with_acceleration) and not all(with_velocity):
+        raise TrajectoryRefusedError('accelerations are given without velocities')
+    if len(set(with_velocity)) > 1 or len(set(with_acceleration)) > 1:
+        raise TrajectoryRefusedError(
+            'every waypoint must give the same fields (velocities and accelerations on all '
+            'or none)')
+    if all(with_acceleration):
+        return 'quintic'
+    return 'cubic' if all(with_velocity) else 'linear'
+
+
+class Trajectory:
+    """One accepted trajectory: its waypoints at absolute times and the segments between them."""
+
+    __slots__ = ('kind', 'start_ns', 'times_ns', 'points', 'end_ns', '_starts_ns', '_segments')
+
+    def __init__(self, preview, start_ns, start_point, limits):
+        """
+        Interpolate preview's waypoints from start_ns (ns), leading from start_point to them.
+
+        start_point (ReferencePoint) is the reference at start_ns, used only when the first
+        waypoint lies after it.  Raises TrajectoryRefusedError if limits (TrajectoryLimits) are
+        broken; limits None checks nothing (a hold the controller sets itself).
+        """
+        kind = self.kind = _kind(preview)
+        self.start_ns = start_ns
+        self.times_ns = tuple(start_ns + offset for offset in preview.offsets_ns)
+        self.end_ns = self.times_ns[-1]
+        points = [ReferencePoint(point.position, point.velocity or 0.0,
+                                 point.acceleration or 0.0) for point in preview.points]
+        if kind == 'linear':  # velocity: the slope of the segment that follows (0 at the end)
+            points = [ReferencePoint(
+                point.position, 0.0 if index + 1 == len(points) else (
+                    (points[index + 1].position - point.position)
+                    / ((self.times_ns[index + 1] - self.times_ns[index]) * _NS)), 0.0)
+                for index, point in enumerate(points)]
+        self.points = tuple(points)
+        knots = list(zip(self.times_ns, points))
+        if self.times_ns[0] > start_ns:
+            knots.insert(0, (start_ns, start_point))
+        pairs = list(zip(knots, knots[1:]))
+        self._starts_ns = tuple(t0 for (t0, _), _ in pairs)
+        self._segments = tuple(_hermite(kind, p0, p1, (t1 - t0) * _NS)
+                               for (t0, p0), (t1, p1) in pairs)
+        if limits is not None:
+            self._check(limits, knots)
+
+    def _check(self, limits, knots):
+        """Raise TrajectoryRefusedError naming the first waypoint or segment over a limit."""
+        for index, (_, point) in enumerate(knots):
+            problem = limits.problem(point)
+            if problem:
+                raise TrajectoryRefusedError(f'{self._name(index, knots)}: {problem}')
+        for index, (c, (t0, _), (t1, _)) in enumerate(zip(self._segments, knots, knots[1:])):
+            duration = (t1 - t0) * _NS
+            for step in range(1, CHECK_SAMPLES):
+                point = _evaluate(c, duration * step / CHECK_SAMPLES)
+                if self.kind == 'linear':
+                    point = ReferencePoint(point.position, point.velocity, 0.0)
+                problem = limits.problem(point)
+                if problem:
+                    raise TrajectoryRefusedError(
+                        f'between {self._name(index, knots)} and '
+                        f'{self._name(index + 1, knots)}: {problem}')
+
+    def _name(self, index, knots):
+        """Return how a refusal names knot index: a waypoint, or the start state."""
+        offset = len(knots) - len(self.times_ns)
+        return 'the start state' if index < offset else f'points[{index - offset}]'
+
+    def sample(self, time_ns):
+        """Return the ReferencePoint at time_ns (ns): interpolated, extrapolated or held."""
+        if time_ns >= self.end_ns:
+            last = self.points[-1]
+            ahead = (time_ns - self.end_ns) * _NS
+            if ahead == 0.0:
+                return last
+            if ahead <= EXTRAPOLATION:
+                return last.extrapolated(ahead)
+            return ReferencePoint(last.extrapolated(EXTRAPOLATION).position, 0.0, 0.0)
+        if not self._segments:  # one waypoint, at the start: before it, that waypoint
+            return self.points[0]
+        index = max(bisect_right(self._starts_ns, time_ns) - 1, 0)
+        point = _evaluate(self._segments[index], max(time_ns - self._starts_ns[index], 0) * _NS)
+        if self.kind == 'linear':
+            return ReferencePoint(point.position, point.velocity, 0.0)
+        return point
+
+    @property
+    def hold_ns(self):
+        """Return the time (ns) from which the reference is held (end + extrapolation)."""
+        return self.end_ns + int(EXTRAPOLATION * 1e9)
+
+    def next_point(self, time_ns):
+        """Return the index of the first waypoint after time_ns (len(points) once past all)."""
+        return bisect_right(self.times_ns, time_ns)
+
+
+class ReferenceTrack:
+    """
+    The reference a controller follows: the latest accepted trajectory and the one before it.
+
+    A new trajectory replaces the one before from its own start time; samples stamped before
+    that start still see the earlier trajectory.  Before any trajectory, ``hold`` fixes the
+    reference at a measured angle (a controller that starts without a reference holds).
+    """
+
+    __slots__ = ('limits', 'current', 'previous')
+
+    def __init__(self, limits):
+        """Start empty; limits is the TrajectoryLimits every trajectory must keep."""
+        self.limits = limits
+        self.current = None
+        self.previous = None
+
+    def accept(self, preview, receipt_ns, measured=None):
+        """
+        Take trajectory message preview (ReferencePreview) received at receipt_ns.
+
+        A start_ns of 0 means receipt_ns.  measured (ReferencePoint) is the state the first
+        segment leads from when no trajectory was in force.  Returns the new Trajectory;
+        raises TrajectoryRefusedError (nothing changes) if it breaks the limits.
+        """
+        start = preview.start_ns or receipt_ns
+        before = self.sample(start)
+        if before is None:
+            before = measured if measured is not None else ReferencePoint(
+                preview.points[0].position, 0.0, 0.0)
+        trajectory = Trajectory(preview, start, before, self.limits)
+        self.previous, self.current = self.current, trajectory
+        return trajectory
+
+    def hold(self, position, time_ns):
+        """Hold position (rad) from time_ns on: a one-point trajectory with zero velocity."""
+        self.previous = None
+        self.current = Trajectory(
+            ReferencePreview(time_ns, (0,), (ReferencePoint(position, 0.0, 0.0),)),
+            time_ns, None, None)
+
+    def forget_after(self, time_ns):
+        """Drop trajectories that start after time_ns (simulated time went back)."""
+        if self.current is not None and self.current.start_ns > time_ns:
+            self.current, self.previous = self.previous, None
+        if self.current is not None and self.current.start_ns > time_ns:
+            self.current = None
+
+    def sample(self, time_ns):
+        """Return the ReferencePoint at time_ns, or None before any trajectory."""
+        current = self.current
+        if current is None:
+            return None
+        if time_ns < current.start_ns and self.previous is not None:
+            return self.previous.sample(time_ns)
+        return current.sample(time_ns)
+
+    def covers(self, time_ns):
+        """Return True when the latest trajectory reaches time_ns with a waypoint."""
+        return self.current is not None and self.current.end_ns >= time_ns
+
+    def holding(self, time_ns):
+        """Return True when the reference is held at time_ns (past the end + extrapolation)."""
+        return self.current is not None and time_ns > self.current.hold_ns
+
+
+class ReferenceTimeline:
+    """
+    The reference over a recorded run, each stamped message in force until the next starts.
+
+    This is how ReferenceTrack replaces trajectories live.  For tools that evaluate a run
+    afterwards (experiments, the monitor's summary, tests); the messages must carry their
+    stamp (the reference generator's do) and start with a waypoint.
+    """
+
+    __slots__ = ('_starts', '_trajectories')
+
+    def __init__(self, previews):
+        """Build from ReferencePreviews (any order); a later one replaces from its start."""
+        ordered = sorted(previews, key=lambda preview: preview.start_ns)
+        self._starts = [preview.start_ns for preview in ordered]
+        self._trajectories = [Trajectory(preview, preview.start_ns, None, None)
+                              for preview in ordered]
+
+    def at(self, time_ns):
+        """
+        Return the ReferencePoint at time_ns, or None where no message covers it.
+
+        Not covered: before the first message, or after the latest one's extrapolation (the
+        controller would hold there, but the run had stopped sending references).
+        """
+        index = bisect_right(self._starts, time_ns) - 1
+        if index < 0 or time_ns > self._trajectories[index].hold_ns:
+            return None
+        return self._trajectories[index].sample(time_ns)
