@@ -234,7 +234,7 @@ class ReferenceTrack:
     __slots__ = ('limits', 'current', 'previous')
 
     def __init__(self, limits):
-        """Start empty; limits is the TrajectoryLimits every trajectory must keep."""
+        """Start empty; limits: the TrajectoryLimits every trajectory must keep (None: none)."""
         self.limits = limits
         self.current = None
         self.previous = None

@@ -13,7 +13,6 @@ forces, n the unit vector of eq. (10) at the sample's (true) gamma.
 The metrics and the claims logic are plain functions of plain values, tested on synthetic data.
 """
 
-from bisect import bisect_right
 import csv
 from dataclasses import dataclass
 import math
@@ -22,6 +21,7 @@ from pathlib import Path
 from dualjoint_ros.core.allocation import null_space_unit
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.metrics import rms, SATURATION_FRACTION, settling_time, tracking_summary
+from dualjoint_ros.core.reference_track import ReferenceTimeline
 from msg_adapters import (
     effort_from_msg,
     force_command_from_msg,
@@ -38,7 +38,6 @@ __all__ = [
     'CSV_COLUMNS',
     'Claim',
     'MARGINAL',
-    'MAX_EXTRAPOLATION',
     'PEAK_MARGIN',
     'SATURATION_FRACTION',
     'SETTLE_FRACTION',
@@ -57,7 +56,6 @@ __all__ = [
     'write_csv',
 ]
 
-MAX_EXTRAPOLATION = 0.05  # s past a preview's last point, as the controller
 SETTLE_FRACTION = 0.02  # settling band: 2 % of the step amplitude
 TORQUE_LIMIT_TOLERANCE = 1e-9  # N m: |tau| >= torque_limit - this counts as a limit hit
 SIGNIFICANT_RATIO = 2.0  # claim (b): "deteriorates significantly" = RMS error at least doubled
@@ -150,17 +148,14 @@ def samples_from_messages(messages, geometry, end_ns, period_ns):
     torques = _first_by_stamp(messages['/joint/effort_command'],
                               lambda msg: float(effort_from_msg(msg).tau))
     forces = _first_by_stamp(messages['/actuators/force_command'], force_command_from_msg)
-    previews = sorted(_first_by_stamp(messages['/joint/reference'], reference_from_msg).items())
-    starts = [start for start, _ in previews]
+    reference = ReferenceTimeline(
+        _first_by_stamp(messages['/joint/reference'], reference_from_msg).values())
     samples = []
     for stamp in sorted(s for s in truth if 0 < s <= end_ns):
-        index = bisect_right(starts, stamp) - 1
-        if index < 0 or stamp not in torques or stamp not in forces:
+        point = reference.at(stamp)
+        if point is None or stamp not in torques or stamp not in forces:
             continue
-        preview = previews[index][1]
-        if preview.end_ns + MAX_EXTRAPOLATION * NS < stamp:
-            continue
-        desired = float(preview.at(stamp, MAX_EXTRAPOLATION).position)
+        desired = float(point.position)
         gamma = truth[stamp]
         f_1, f_2 = float(forces[stamp].force_1), float(forces[stamp].force_2)
         samples.append(Sample(stamp / NS, desired, gamma, desired - gamma, f_1, f_2,

@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.metrics import tracking_summary
+from dualjoint_ros.core.reference_track import ReferenceTrack
 from dualjoint_ros.nodes.base import LOOP_QOS
 from msg_adapters import (
     force_command_from_msg,
@@ -33,7 +34,6 @@ from msg_adapters import (
     stamp_to_ns,
 )
 
-MAX_EXTRAPOLATION = 0.05  # s, as the controller
 NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
          'reference_generator')
 
@@ -45,7 +45,7 @@ class LoopMonitor(Node):
         """Subscribe to the loop's evaluation topics."""
         super().__init__('loop_monitor', **kwargs)
         self.recording = False
-        self.reference = None
+        self.reference = ReferenceTrack(None)  # as the controller follows it, without limits
         self.rows = []
         self.force = (0.0, 0.0)
         self.diagnostics = {}
@@ -56,9 +56,9 @@ class LoopMonitor(Node):
         self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diagnostics, 50)
 
     def on_reference(self, msg):
-        """Keep the latest reference point."""
+        """Follow the trajectory as the controller does."""
         try:
-            self.reference = reference_from_msg(msg)
+            self.reference.accept(reference_from_msg(msg), time.time_ns())
         except MessageError:
             pass
 
@@ -77,9 +77,10 @@ class LoopMonitor(Node):
             truth = joint_reading_from_msg(msg)
         except MessageError:
             return
-        if not self.recording or self.reference is None:
+        reference = self.reference.sample(stamp) if self.recording else None
+        if reference is None:
             return
-        desired = self.reference.at(stamp, MAX_EXTRAPOLATION).position
+        desired = reference.position
         self.rows.append((stamp * 1e-9, desired, truth.gamma, desired - truth.gamma,
                           self.force[0], self.force[1]))
 

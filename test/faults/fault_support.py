@@ -11,7 +11,6 @@ produced each joint/state, when the plant's actuator torque reached zero, which 
 probe missed.  ``TABLE`` collects the suite's summary (written by conftest.py at the end).
 """
 
-from bisect import bisect_right
 from contextlib import contextmanager
 import itertools
 import math
@@ -29,6 +28,7 @@ from trajectory_msgs.msg import JointTrajectory
 import yaml
 
 from dualjoint_ros.core.geometry import Geometry
+from dualjoint_ros.core.reference_track import ReferenceTimeline
 from dualjoint_ros.core.sensing import velocity_from_length_rates
 from msg_adapters import reference_from_msg, stamp_to_ns
 
@@ -417,26 +417,20 @@ def safe_outputs(msgs, start_ns, end_ns=None):
 
 
 class ReferenceTrack:
-    """The reference at any stamp, from the recorded joint/reference previews."""
+    """The reference at any stamp, from the recorded joint/reference messages."""
 
     def __init__(self, msgs):
-        previews = sorted((reference_from_msg(msg) for msg in list(msgs)),
-                          key=lambda preview: preview.start_ns)
-        self.starts = [preview.start_ns for preview in previews]
-        self.previews = previews
+        self.timeline = ReferenceTimeline(reference_from_msg(msg) for msg in list(msgs))
 
     def at(self, stamp_ns):
         """
         Return the reference position at stamp_ns, or None where it is not known.
 
-        Not known: before the first preview, or more than 50 ms (the controller's largest
-        extrapolation) past the end of the latest one, e.g. while the probe has not yet
-        discovered a restarted reference generator.
+        Not known: before the first message, or past the latest one's extrapolation, e.g.
+        while the probe has not yet discovered a restarted reference generator.
         """
-        index = bisect_right(self.starts, stamp_ns) - 1
-        if index < 0 or stamp_ns > self.previews[index].end_ns + 50_000_000:
-            return None
-        return self.previews[index].at(stamp_ns, 0.05).position
+        point = self.timeline.at(stamp_ns)
+        return None if point is None else point.position
 
 
 def tracking_errors(system, start_ns, end_ns=None):

@@ -163,8 +163,14 @@ def classify_joint_state(kind, msg):
 
 
 def classify_reference(msg):
-    """Return (problems, (ns, preview)) for a JointTrajectory on joint/reference."""
-    problems, ns = classify_stamp(msg.header.stamp)
+    """
+    Return (problems, (ns, preview)) for a JointTrajectory on joint/reference.
+
+    A zero stamp is "start on receipt" (start 0); offsets need only be >= 0 and increase;
+    an empty velocity or acceleration is not given (None).
+    """
+    stamp = msg.header.stamp
+    problems, ns = (set(), 0) if (stamp.sec, stamp.nanosec) == (0, 0) else classify_stamp(stamp)
     if list(msg.joint_names) != [JOINT_NAME]:
         problems.add('joint_names')
     if not 1 <= len(msg.points) <= MAX_POINTS:
@@ -173,7 +179,7 @@ def classify_reference(msg):
     for index, point in enumerate(msg.points):
         duration = point.time_from_start
         offset = duration.sec * NS + duration.nanosec
-        in_order = offset == 0 if index == 0 else offset > offsets[-1]
+        in_order = offset >= 0 if index == 0 else offset > offsets[-1]
         if duration.nanosec >= NS or not in_order:
             problems.add(f'points[{index}].time_from_start')
         offsets.append(offset)
@@ -181,7 +187,7 @@ def classify_reference(msg):
         for field in ('positions', 'velocities', 'accelerations'):
             array = list(getattr(point, field))
             if field != 'positions' and not array:
-                values.append(0.0)
+                values.append(None)
             elif len(array) != 1 or not math.isfinite(array[0]):
                 problems.add(f'points[{index}].{field}')
             else:
@@ -195,8 +201,9 @@ def classify_reference(msg):
 
 def read(kind, msg):
     """Convert msg as a node does: the stamp, then the content."""
-    if kind == 'reference':
-        return stamp_to_ns(msg.header.stamp), reference_from_msg(msg)
+    if kind == 'reference':  # its reader reads the stamp itself: zero is "start on receipt"
+        reference = reference_from_msg(msg)
+        return reference.start_ns, reference
     return stamp_to_ns(msg.header.stamp), KINDS[kind].reader(msg)
 
 
@@ -380,6 +387,10 @@ def test_builders_refuse_non_finite_and_non_numbers_naming_the_field(field, valu
         writer = WRITERS_MEASURED[field]
     else:
         writer = WRITERS[field]
+    if value is None and field in ('velocity', 'acceleration'):  # not given: an empty array
+        assert list(getattr(writer(value, ns).points[0], field[:-1] + 'ies' if field ==
+                            'velocity' else 'accelerations')) == []
+        return
     with pytest.raises(MessageError) as info:
         writer(value, ns)
     field_named(NAMED_FIELDS.get(field, field), info.value)
@@ -394,7 +405,8 @@ def test_builders_refuse_unrepresentable_stamps(ns, builder):
     """
     Year 2100 does not fit builtin_interfaces/Time (int32 seconds, to 2038): refused, named.
 
-    So are zero and negative stamps (every consumer refuses them) and non-integer stamps.
+    So are zero and negative stamps (every consumer refuses them) and non-integer stamps;
+    joint/reference alone takes zero, "start on receipt", as joint_trajectory_controller does.
     """
     build = {
         'actuator': lambda: actuator_reading_to_msg(ActuatorReading(.2, .2, 0, 0, 0, 0), ns),
@@ -404,6 +416,9 @@ def test_builders_refuse_unrepresentable_stamps(ns, builder):
         'reference': lambda: reference_to_msg(ReferencePreview(
             ns, (0,), (ReferencePoint(0.0, 0.0, 0.0),))),
     }[builder]
+    if builder == 'reference' and ns == 0:
+        assert build().header.stamp.sec == build().header.stamp.nanosec == 0
+        return
     with pytest.raises(MessageError) as info:
         build()
     field_named('header.stamp', info.value)
@@ -456,8 +471,8 @@ def test_a_reused_message_is_refilled_exactly_and_kept_by_a_refused_build(kind):
                      'force_command': ForceCommand(0.0, -math.inf),
                      'reference': ReferencePreview(1, (0,), (ReferencePoint(0, 0, math.nan),))
                      }[kind]
-        else:
-            stamp = 0 if bad == 'stamp_zero' else YEAR_2100_NS
+        else:  # joint/reference takes a zero stamp ("start on receipt"): a negative one, not
+            stamp = (-1 if kind == 'reference' else 0) if bad == 'stamp_zero' else YEAR_2100_NS
         with pytest.raises(MessageError):
             build(value, stamp, msg)
         assert msg == kept
@@ -471,7 +486,7 @@ def test_stamp_from_ns_refuses_what_time_cannot_hold(ns):
 
 
 @pytest.mark.parametrize('offsets, word', [
-    ((), 'points'), ((5,), 'time_from_start'), ((0, 0), 'time_from_start'),
+    ((), 'points'), ((0, 0), 'time_from_start'),
     ((0, 20, 10), 'time_from_start'), ((0, -10), 'time_from_start'),
     ((0, (INT32_MAX + 1) * NS), 'time_from_start'),
 ])
@@ -653,7 +668,7 @@ def mutated_references(draw):
     preview = draw(previews(max_points=8))
     points = [point(offset, (p.position,), (p.velocity,), (p.acceleration,))
               for offset, p in zip(preview.offsets_ns, preview.points)]
-    joint_names, stamp = [JOINT_NAME], time_of(preview.start_ns)
+    joint_names, stamp, start = [JOINT_NAME], time_of(preview.start_ns), preview.start_ns
     expected_points = list(preview.points)
     offsets = list(preview.offsets_ns)
     mutation = draw(st.sampled_from(REFERENCE_MUTATIONS))
@@ -673,9 +688,10 @@ def mutated_references(draw):
         else:
             points[later].time_from_start = points[later - 1].time_from_start
         problem = 'time_from_start'
-    elif mutation == 'first_not_zero':
-        points[0].time_from_start = Duration(sec=0, nanosec=1 + draw(ANY_NANOSEC) % (NS - 1))
-        problem = 'time_from_start'
+    elif mutation == 'first_not_zero' and (len(offsets) == 1 or offsets[1] > 1):
+        # a first waypoint after the start is accepted (the reference leads to it)
+        offsets[0] = 1 + draw(ANY_NANOSEC) % (offsets[1] - 1 if len(offsets) > 1 else NS - 1)
+        points[0].time_from_start = Duration(sec=0, nanosec=offsets[0])
     elif mutation == 'negative_time':
         points[index].time_from_start = Duration(sec=draw(NEGATIVE_SEC),
                                                  nanosec=draw(ANY_NANOSEC))
@@ -697,8 +713,8 @@ def mutated_references(draw):
         setattr(points[index], field, [])
         old = expected_points[index]
         expected_points[index] = ReferencePoint(
-            old.position, 0.0 if field == 'velocities' else old.velocity,
-            0.0 if field == 'accelerations' else old.acceleration)
+            old.position, None if field == 'velocities' else old.velocity,
+            None if field == 'accelerations' else old.acceleration)
     elif mutation == 'extreme':
         value = draw(PICK_EXTREME)
         getattr(points[index], field)[0] = value
@@ -707,7 +723,9 @@ def mutated_references(draw):
             value if field == 'positions' else old.position,
             value if field == 'velocities' else old.velocity,
             value if field == 'accelerations' else old.acceleration)
-    elif mutation in ('stamp_zero', 'stamp_negative', 'stamp_nanosec'):
+    elif mutation == 'stamp_zero':  # start on receipt
+        stamp, start = Time(sec=0, nanosec=0), 0
+    elif mutation in ('stamp_negative', 'stamp_nanosec'):
         stamp = {'stamp_zero': Time(sec=0, nanosec=0), 'stamp_negative': Time(sec=-5),
                  'stamp_nanosec': Time(sec=1, nanosec=NS)}[mutation]
         problem = 'header.stamp'
@@ -715,8 +733,7 @@ def mutated_references(draw):
         points[index].effort = draw(SHORT_LISTS)
     msg = JointTrajectory(header=Header(stamp=stamp), joint_names=joint_names, points=points)
     expected = None if problem else (
-        preview.start_ns, ReferencePreview(preview.start_ns, tuple(offsets),
-                                           tuple(expected_points)))
+        start, ReferencePreview(start, tuple(offsets), tuple(expected_points)))
     return msg, problem, expected
 
 
