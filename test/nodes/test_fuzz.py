@@ -378,7 +378,10 @@ class Harness:
             assert self.sent[start:] == [], f'a refused {topic} message was answered'
         else:
             assert added <= 1, (topic, msg, dict(dropped))
-            if plausible(kind, msg):
+            if kind == 'reference' and added and 'refused trajectory' in self.node.last_drop:
+                # a readable trajectory beyond the joint's limits: refused, and nothing answered
+                assert self.sent[start:] == [], 'a refused trajectory was answered'
+            elif plausible(kind, msg):
                 assert added == 0, (topic, msg, self.node.last_drop)
 
     def drops(self, topic=None):
@@ -550,7 +553,7 @@ def controller_answers(harness):
 
 
 def controller_recent(node):
-    reference = node.reference
+    reference = node.track.current
     return (node.last_stamp_ns, reference and reference.start_ns, reference and reference.end_ns)
 
 
