@@ -5,11 +5,12 @@ It subscribes to joint/true_state, joint/reference, actuators/force_command and 
 waits until the loop is closed, sets the reference generator's ``profile`` (through the
 parameter services, as ``ros2 param set`` does), records for ``--duration`` seconds while it
 prints progress, then prints and writes a summary: RMS and max tracking error, saturations,
-achieved loop rate, latency and deadline hits.  Used by the main job (scripts/demo).
+achieved loop rate, latency and deadline hits.  Beside the summary it writes samples.csv and
+per_second.csv (time from the first sample) and demo.png (see demo_plot), and prints the
+figure's path.  Used by the main job (scripts/demo).
 """
 
 import argparse
-import csv
 from pathlib import Path
 import sys
 import time
@@ -25,6 +26,12 @@ from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.metrics import tracking_summary
 from dualjoint_ros.nodes.base import LOOP_QOS
+from dualjoint_ros.tools.demo_plot import (
+    from_first_sample,
+    plot_demo,
+    write_per_second_csv,
+    write_samples_csv,
+)
 from msg_adapters import (
     force_command_from_msg,
     joint_reading_from_msg,
@@ -47,6 +54,7 @@ class LoopMonitor(Node):
         self.recording = False
         self.reference = None
         self.rows = []
+        self.per_second = []
         self.force = (0.0, 0.0)
         self.diagnostics = {}
         self.create_subscription(JointState, 'joint/true_state', self.on_truth, LOOP_QOS)
@@ -90,10 +98,24 @@ class LoopMonitor(Node):
                    for name in NODES)
 
     def on_diagnostics(self, msg):
-        """Keep the latest key/values of every node."""
+        """Keep the latest key/values of every node, and the plant's timing while recording."""
+        plant = f'{self.get_namespace().rstrip("/")}/hydraulic_plant'
         for status in msg.status:
-            self.diagnostics[status.name] = (
-                status.level, status.message, {kv.key: kv.value for kv in status.values})
+            values = {kv.key: kv.value for kv in status.values}
+            self.diagnostics[status.name] = (status.level, status.message, values)
+            if self.recording and status.name == plant:
+                row = _timing_row(msg.header.stamp, values)
+                if row is not None:
+                    self.per_second.append(row)
+
+
+def _timing_row(stamp, values):
+    """Return (stamp_s, deadline_hit_rate, latency_p50_ms, latency_p99_ms), or None."""
+    try:
+        return (stamp_to_ns(stamp) * 1e-9, *(float(values[key]) for key in (
+            'deadline_hit_rate', 'latency_p50_ms', 'latency_p99_ms')))
+    except (KeyError, ValueError, MessageError):
+        return None
 
 
 def _spin_for(executor, seconds, until=None):
@@ -189,13 +211,15 @@ def main(argv=None):
         output = Path(args.output_dir)
         output.mkdir(parents=True, exist_ok=True)
         (output / 'summary.md').write_text('\n'.join(lines) + '\n')
-        with open(output / 'samples.csv', 'w', newline='') as stream:
-            writer = csv.writer(stream)
-            writer.writerow(['time_s', 'gamma_des_rad', 'gamma_rad', 'error_rad',
-                             'force_command_1_n', 'force_command_2_n'])
-            writer.writerows(monitor.rows)
+        start = monitor.rows[0][0]
+        samples = from_first_sample(monitor.rows, start)
+        per_second = from_first_sample(monitor.per_second, start)
+        write_samples_csv(output / 'samples.csv', samples)
+        write_per_second_csv(output / 'per_second.csv', per_second)
+        figure = plot_demo(output / 'demo.png', samples, per_second)
         print('\n'.join(lines))
-        print(f'summary and samples written to {output}/')
+        print(f'summary, samples.csv and per_second.csv written to {output}/')
+        print(f'figure: {figure}')
         return 0
     except KeyboardInterrupt:
         return 130
