@@ -2,7 +2,7 @@
 Declarative node parameters: name, type (from the default), unit, range, choices, live or not.
 
 The nodes turn these into ROS parameter descriptors; the same table validates values and
-writes the README's parameter tables, so the three can never disagree.
+writes the parameter tables of docs/nodes.md, so the three can never disagree.
 """
 
 from dataclasses import dataclass

@@ -197,7 +197,7 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
         # seconds right after the kill, so it neither centred its valves nor reported; the
         # controller went safe 51 ms after the kill for lack of joint/state.  Suspected cause:
         # Fast DDS's shared-memory transport blocking a publisher whose subscriber process was
-        # SIGKILLed.  Not a defect of the control code; left open (README, fault injection).
+        # SIGKILLed.  Not a defect of the control code; left open (docs/safety.md).
         pytest.xfail(f'the plant itself stood still for {ms(plant_stall):.0f} ms after '
                      f'{name} was killed with SIGKILL')
     missing = [other for other, seen in errors_seen.items() if seen is None]

@@ -63,7 +63,7 @@ WOUND_UP = 10.0  # N m: the sine needs at most 2 N m of torque; a larger integra
 # at the sine's peak speed of 0.63 rad/s).
 REACTION_NS = 100_000_000
 # Measured grid, and the settings claimed (and asserted) stable.  The PID's phase margin is
-# 68 deg at its 15 rad/s crossover with the 50 Hz actuator lag (README, design report): a
+# 68 deg at its 15 rad/s crossover with the 50 Hz actuator lag (docs/design): a
 # pure delay of 79 ms uses it all, so 40 ms (34 deg) should be stable and 80 ms not.  A lost
 # command keeps the previous one in force: a loss fraction p adds p / (1 - p) samples of
 # delay on average, 9 samples (18 ms) at p = 0.9, but runs of 25 lost commands (50 ms) trip

@@ -11,7 +11,7 @@ import yaml
 
 from dualjoint_ros.core.parameters import ParameterError
 from dualjoint_ros.nodes.system import NODE_CLASSES
-from dualjoint_ros.tools.parameter_table import markdown
+from dualjoint_ros.tools.parameter_table import BEGIN, DOCUMENT, END, markdown, tables_in, write
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'config' / 'dualjoint.yaml'
@@ -153,11 +153,21 @@ def test_out_of_range_params_file_fails_at_start(context, tmp_path):
         HydraulicPlantNode(context=context, cli_args=['--ros-args', '--params-file', str(bad)])
 
 
-def test_readme_parameter_tables_are_current():
-    readme = (ROOT / 'README.md').read_text()
-    begin, end = '<!-- parameters:begin -->\n', '<!-- parameters:end -->'
-    assert begin in readme and end in readme
-    current = readme.split(begin, 1)[1].split(end, 1)[0].strip()
-    assert current == markdown().strip(), (
-        'README parameter tables are stale: regenerate with '
-        'python -m dualjoint_ros.tools.parameter_table')
+def test_docs_parameter_tables_are_current():
+    assert tables_in(ROOT / DOCUMENT) == markdown().strip(), (
+        f'{DOCUMENT} parameter tables are stale: regenerate with '
+        f'python -m dualjoint_ros.tools.parameter_table --write {DOCUMENT}')
+
+
+def test_parameter_table_write_replaces_only_the_marked_part(tmp_path):
+    document = tmp_path / 'nodes.md'
+    document.write_text(f'# Title\n\n{BEGIN}stale\n{END}\n\nAfter.\n')
+    assert write(document)
+    text = document.read_text()
+    assert text.startswith(f'# Title\n\n{BEGIN}#### hydraulic_plant\n')
+    assert text.endswith(f'|\n{END}\n\nAfter.\n')
+    assert tables_in(document) == markdown().strip()
+    assert not write(document)
+    (tmp_path / 'bare.md').write_text('no markers\n')
+    with pytest.raises(ValueError, match='markers'):
+        write(tmp_path / 'bare.md')
