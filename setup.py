@@ -20,6 +20,7 @@ EXECUTABLES = {
     'soak': 'dualjoint_ros.tools.soak:main',
     'relay_ring': 'dualjoint_ros.tools.relay_ring:main',
     'experiment': 'dualjoint_ros.tools.experiment:main',
+    'send_trajectory': 'dualjoint_ros.tools.send_trajectory:main',
 }
 
 setup(

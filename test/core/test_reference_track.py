@@ -1,0 +1,145 @@
+"""core.reference_track: waypoints interpolated, limited, replaced and held as documented."""
+
+import math
+
+import pytest
+
+from dualjoint_ros.core.reference_track import (
+    CHECK_SAMPLES,
+    EXTRAPOLATION,
+    ReferenceTimeline,
+    ReferenceTrack,
+    TrajectoryLimits,
+    TrajectoryLimitsError,
+    TrajectoryRefusedError,
+)
+from dualjoint_ros.core.signals import ReferencePoint as Point
+from dualjoint_ros.core.signals import ReferencePreview as Preview
+
+NS = 1_000_000_000
+LIMITS = TrajectoryLimits(5.0, 120.0, 0.0873, 1.4835)
+START = 100 * NS
+
+
+def track_with(offsets_s, points, start_ns=0, receipt_ns=START, before=Point(0.785, 0.0, 0.0)):
+    track = ReferenceTrack(LIMITS)
+    track.accept(Preview(start_ns, tuple(int(t * NS) for t in offsets_s), tuple(points)),
+                 receipt_ns, before)
+    return track
+
+
+def at(track, t_s):
+    return track.sample(START + int(round(t_s * NS)))
+
+
+def test_positions_only_is_linear_from_the_current_state_and_held_at_the_end():
+    track = track_with((1.0, 2.0), (Point(0.6, None, None), Point(0.9, None, None)))
+    assert track.current.kind == 'linear'
+    assert at(track, 0.0) == Point(0.785, pytest.approx(-0.185), 0.0)
+    assert at(track, 0.5).position == pytest.approx(0.785 - 0.0925)
+    assert at(track, 1.0) == Point(0.6, pytest.approx(0.3), 0.0)
+    assert at(track, 1.5) == Point(pytest.approx(0.75), pytest.approx(0.3), 0.0)
+    assert at(track, 2.0) == Point(0.9, 0.0, 0.0)
+    assert at(track, 30.0) == Point(0.9, 0.0, 0.0)
+    assert track.holding(START + 3 * NS) and not track.holding(START + NS)
+
+
+def test_cubic_and_quintic_meet_every_waypoint_with_its_derivatives():
+    points = (Point(0.7, 0.2, 1.0), Point(0.8, 0.1, -0.5), Point(0.9, 0.0, 0.0))
+    for kind, given in (('cubic', [Point(p.position, p.velocity, None) for p in points]),
+                        ('quintic', points)):
+        track = track_with((0.5, 1.0, 2.0), given)
+        assert track.current.kind == kind
+        for t, point in zip((0.5, 1.0), points):
+            value = at(track, t)
+            assert value.position == pytest.approx(point.position, abs=1e-12)
+            assert value.velocity == pytest.approx(point.velocity, abs=1e-12)
+            if kind == 'quintic':
+                assert value.acceleration == pytest.approx(point.acceleration, abs=1e-9)
+            # continuity: just before the waypoint the previous segment ends there
+            before = at(track, t - 1e-6)
+            assert before.position == pytest.approx(point.position, abs=1e-6)
+            assert before.velocity == pytest.approx(point.velocity, abs=1e-4)
+        assert at(track, 2.0) == Point(0.9, 0.0, 0.0)
+
+
+def test_the_velocity_is_the_derivative_of_the_position():
+    track = track_with((0.5, 1.0), (Point(0.7, 0.2, 1.0), Point(0.8, 0.0, 0.0)))
+    h = 1e-6
+    for t in (0.1, 0.3, 0.6, 0.9):
+        numeric = (at(track, t + h).position - at(track, t - h).position) / (2 * h)
+        assert numeric == pytest.approx(at(track, t).velocity, abs=1e-5)
+        numeric = (at(track, t + h).velocity - at(track, t - h).velocity) / (2 * h)
+        assert numeric == pytest.approx(at(track, t).acceleration, abs=1e-3)
+
+
+def test_a_one_point_stream_is_extrapolated_briefly_then_held():
+    track = track_with((0.0,), (Point(0.8, 0.5, 2.0),), start_ns=START)
+    assert at(track, 0.0) == Point(0.8, 0.5, 2.0)
+    assert at(track, 0.01).position == pytest.approx(0.8 + 0.005 + 0.0001)
+    held = at(track, EXTRAPOLATION + 0.5)
+    assert held == Point(pytest.approx(0.8 + 0.5 * EXTRAPOLATION + EXTRAPOLATION ** 2), 0.0, 0.0)
+
+
+def test_a_new_trajectory_replaces_the_old_one_from_its_start_time():
+    track = track_with((0.0, 1.0), (Point(0.8, None, None), Point(0.9, None, None)),
+                       start_ns=START)
+    track.accept(Preview(START + NS // 2, (0,), (Point(0.6, 0.0, 0.0),)), START + NS)
+    assert at(track, 0.25).position == pytest.approx(0.825)  # before its start: the old one
+    assert at(track, 0.5) == Point(0.6, 0.0, 0.0)
+    assert at(track, 5.0) == Point(0.6, 0.0, 0.0)
+
+
+def test_a_trajectory_starting_ahead_leads_from_the_reference_in_force():
+    track = track_with((0.0,), (Point(0.8, 0.0, 0.0),), start_ns=START)
+    track.accept(Preview(0, (NS,), (Point(0.9, 0.0, 0.0),)), START + NS)
+    assert track.sample(START + NS) == Point(0.8, 0.0, 0.0)  # no jump at the start
+    assert track.sample(START + 2 * NS) == Point(0.9, 0.0, 0.0)
+
+
+@pytest.mark.parametrize('offsets, points, words', [
+    ((0.01,), (Point(1.4, None, None),), r'start state and points\[0\].*max_velocity'),
+    ((1.0,), (Point(1.6, None, None),), r'points\[0\]: position 1.6000 rad is outside'),
+    ((1.0,), (Point(0.05, None, None),), 'where both actuators carry load'),
+    ((1.0, 2.0), (Point(0.8, 6.0, None), Point(0.9, 0.0, None)), r'points\[0\].*velocity'),
+    ((1.0,), (Point(0.8, 0.0, 500.0),), 'max_acceleration'),
+    ((0.5, 1.0), (Point(0.8, 0.0, None), Point(0.8, None, None)), 'same fields'),
+    ((1.0,), (Point(0.8, None, 0.0),), 'accelerations are given without velocities'),
+])
+def test_a_trajectory_beyond_the_limits_is_refused_and_changes_nothing(offsets, points, words):
+    track = track_with((0.0,), (Point(0.8, 0.0, 0.0),), start_ns=START)
+    before = track.current
+    with pytest.raises(TrajectoryRefusedError, match=words):
+        track.accept(Preview(0, tuple(int(t * NS) for t in offsets), points), START + NS)
+    assert track.current is before and at(track, 10.0) == Point(0.8, 0.0, 0.0)
+
+
+def test_a_cubic_that_overshoots_between_waypoints_is_refused():
+    """Both waypoints are in range; the cubic between them is not (checked at 1/8 steps)."""
+    points = (Point(1.40, 2.0, None), Point(1.40, -2.0, None))
+    assert CHECK_SAMPLES == 8
+    with pytest.raises(TrajectoryRefusedError, match=r'between points\[0\] and points\[1\]'):
+        track_with((1.0, 1.5), points, before=Point(1.35, 0.0, 0.0))
+
+
+def test_limits_refuse_an_empty_angle_range():
+    with pytest.raises(TrajectoryLimitsError, match='max_angle'):
+        TrajectoryLimits(5.0, 120.0, 0.8, 0.8)
+
+
+def test_hold_fixes_the_reference_at_a_measured_angle():
+    track = ReferenceTrack(LIMITS)
+    assert track.sample(START) is None
+    track.hold(0.5, START)
+    assert track.sample(START + 10 * NS) == Point(0.5, 0.0, 0.0)
+
+
+def test_the_timeline_of_a_run_knows_only_what_its_messages_cover():
+    previews = [Preview(START + k * NS // 100, (0,), (Point(0.8 + k * 1e-3, 0.1, 0.0),))
+                for k in range(3)]
+    timeline = ReferenceTimeline(reversed(previews))
+    assert timeline.at(START - 1) is None
+    assert timeline.at(START + NS // 100) == Point(0.801, 0.1, 0.0)
+    assert timeline.at(START + NS // 100 + NS // 200).position == pytest.approx(0.8015)
+    assert timeline.at(START + 2 * NS // 100 + int(EXTRAPOLATION * NS) + 1) is None
+    assert math.isclose(timeline.at(START + 2 * NS // 100).position, 0.802)
