@@ -50,6 +50,9 @@ joint_controller:
     acceleration_feedforward: true
     torque_limit: 40.0                 # N m
     anti_windup.torque_tolerance: 2.0  # N m
+    trajectory.max_velocity: 5.0       # rad/s
+    trajectory.max_acceleration: 120.0 # rad/s^2
+    trajectory.angle_margin: 0.0873    # rad (5 deg inside (0, psi))
     input_timeout: 0.05
 
 force_allocator:
