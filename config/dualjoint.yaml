@@ -15,6 +15,7 @@ hydraulic_plant:
     coulomb_friction: 0.1              # N m
     force_model: valve_chamber         # valve_chamber | rate_limited
     force_limit: 510.0                 # N [paper]
+    refuse_force_above: 1000.0         # N: beyond it a command is refused, not saturated
     sensor.length_noise: 1.0e-5        # m
     sensor.length_quantization: 1.0e-6 # m
     sensor.velocity_noise: 1.0e-3      # m/s
@@ -62,6 +63,7 @@ force_allocator:
     preload_force: 0.0                 # N
     force_limit: 510.0                 # N
     failed_actuator: none              # none | actuator_1 | actuator_2
+    refuse_torque_above: 200.0         # N m: beyond it a command is refused, not saturated
     input_timeout: 0.05
 
 reference_generator:

@@ -68,6 +68,10 @@ class ForceAllocatorNode(DualJointNode):
               low=1.0, high=100000.0),
         Param('failed_actuator', 'none', 'Actuator known to have failed: all torque goes to '
               'the other', choices=FAILED_ACTUATOR_CHOICES),
+        Param('refuse_torque_above', 200.0, 'An effort command beyond this is refused as '
+              'implausible, not saturated: 5 times the largest attainable torque (41 N m) and '
+              "the controller's default torque_limit (40 N m); commands between the attainable "
+              'torque and this are saturated', 'N m', low=1.0, high=1e6),
         Param('fault.auto_detect', True, 'Declare an actuator failed when its measured force '
               'misses its command (latched until ~/clear_actuator_faults)'),
         Param('fault.force_tolerance', 25.0, 'Absolute part of the allowed force miss', 'N',
@@ -91,7 +95,8 @@ class ForceAllocatorNode(DualJointNode):
         self.safe = True  # zero forces (watchdog or a safe effort command) until an allocation
         self.measured_stamp_ns = None
         self.publisher = self.create_publisher(JointState, 'actuators/force_command', LOOP_QOS)
-        self.subscribe(JointState, 'joint/effort_command', self.on_effort)
+        self.command_topic = self.subscribe(
+            JointState, 'joint/effort_command', self.on_effort).topic_name
         self.subscribe(JointState, 'actuators/state', self.on_actuators)
         self.create_service(Trigger, '~/clear_actuator_faults', self.on_clear_faults)
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
@@ -120,6 +125,11 @@ class ForceAllocatorNode(DualJointNode):
         now = self.now_ns()
         if is_safe_output(msg):  # the controller is in its safe state: so is the allocator
             self._zero_forces(now)
+            return
+        if abs(effort.tau) > self.params['refuse_torque_above']:
+            self.drop(self.command_topic, (
+                f'refused implausible effort command {effort.tau:.6g} N m: beyond '
+                f'refuse_torque_above = {self.params["refuse_torque_above"]:g} N m'))
             return
         self.command_input.arrived(now)
         if self.safe:  # the commands restart: the force loops take a step from rest

@@ -127,6 +127,10 @@ class HydraulicPlantNode(DualJointNode):
         Param('force_model', 'valve_chamber', 'Actuator force loop: valve and chamber '
               '(Merritt) model, or a rate-limited first-order lag [estimate]',
               choices=FORCE_MODELS, read_only=True),
+        Param('refuse_force_above', 1000.0, 'A force command beyond this is refused as '
+              'implausible, not saturated: twice the default force_limit (510 N) and above the '
+              'stall force A P_s (800 N), so no allocator setting of this system asks for it; '
+              'commands between force_limit and this are saturated', 'N', low=1.0, high=1e7),
         Param('force_limit', 510.0, 'Force saturation of each actuator [paper]', 'N',
               low=1.0, high=100000.0, read_only=True),
         Param('sensor.length_noise', 1e-5, 'Std of the length sensor noise', 'm',
@@ -178,7 +182,8 @@ class HydraulicPlantNode(DualJointNode):
         self.delayed = deque()
         self.state_publisher = self.create_publisher(JointState, 'actuators/state', SAMPLE_QOS)
         self.truth_publisher = self.create_publisher(JointState, 'joint/true_state', SAMPLE_QOS)
-        self.subscribe(JointState, 'actuators/force_command', self.on_force_command)
+        self.command_topic = self.subscribe(
+            JointState, 'actuators/force_command', self.on_force_command).topic_name
         self.lockstep = self.params['lockstep']
         if self.lockstep:
             if self.sim_time:
@@ -229,6 +234,12 @@ class HydraulicPlantNode(DualJointNode):
         """Take a force command, through the injected link faults (loss, delay) if any."""
         stamp = stamp_to_ns(msg.header.stamp)
         command = force_command_from_msg(msg)
+        bound = self.params['refuse_force_above']
+        if max(abs(command.force_1), abs(command.force_2)) > bound:
+            self.drop(self.command_topic, (
+                f'refused implausible force command ({command.force_1:.6g}, '
+                f'{command.force_2:.6g}) N: beyond refuse_force_above = {bound:g} N'))
+            return
         safe = is_safe_output(msg)
         if self.link_random.random() < self.params['link.drop_fraction']:
             self.link_dropped += 1

@@ -133,8 +133,16 @@ def numbers(msg):
                     yield f'{path}.{inner}', number
 
 
+# Commands beyond these are refused as implausible by their readers' nodes (the allocator's
+# refuse_torque_above, the plant's refuse_force_above, at their defaults).
+COMMAND_BOUNDS = {'effort_command': 200.0, 'force_command': 1000.0}
+
+
 def plausible(kind, msg):
     """Return True if every number is within PLAUSIBLE (any length may read as a dropout)."""
+    if kind in COMMAND_BOUNDS and any(abs(value) > COMMAND_BOUNDS[kind]
+                                      for value in msg.effort):
+        return False
     if kind == 'clock':
         ns = msg.clock.sec * NS + msg.clock.nanosec
         return msg.clock.nanosec < NS and NS <= ns <= MAX_STAMP_NS - 10 * NS

@@ -89,6 +89,22 @@ def test_plant_simulates_on_the_answer_and_a_sample_is_the_state_at_its_stamp(pl
     assert (node.timing.hits, node.timing.misses) == (1, 1)
 
 
+def test_plant_refuses_an_implausible_force_but_saturates_one_just_beyond_the_limit(plant):
+    """1e6 N is refused with its reason and changes nothing; 600 N is held at force_limit."""
+    node, clock = plant
+    on_command = guarded(node, '/actuators/force_command')
+    clock[0] += PERIOD_NS
+    node.on_timer()
+    sample = node.timing.stamp_ns
+    before = node.command
+    on_command(force_command_to_msg(ForceCommand(1e6, 0.0), sample))
+    assert node.command == before and node.dropped == {'/actuators/force_command': 1}
+    assert 'implausible force command (1e+06, 0) N' in node.last_drop
+    assert 'refuse_force_above = 1000 N' in node.last_drop
+    on_command(force_command_to_msg(ForceCommand(600.0, -20.0), sample))
+    assert node.command == (510.0, -20.0)
+
+
 def test_plant_builds_the_truth_only_while_something_subscribes(plant, context):
     node, clock = plant
     truth = Recorder(node.truth_publisher)
@@ -148,6 +164,23 @@ def test_allocator_drops_a_command_without_angle_unless_it_is_a_safe_output(allo
     assert 'position' in node.last_drop
     on_effort(effort_to_msg(EffortCommand(0.0, float('nan')), stamp, True))
     assert [sent[1:] for sent in forces.sent] == [([], [0.0, 0.0], True)]  # stamped now
+
+
+def test_allocator_refuses_an_implausible_torque_but_saturates_one_just_beyond_the_limit(
+        allocator):
+    """1e12 N m is refused with its reason (no forces sent); 60 N m saturates at force_limit."""
+    node, forces = allocator
+    on_effort = guarded(node, '/joint/effort_command')
+    stamp = node.now_ns()
+    on_effort(effort_to_msg(EffortCommand(1e12, 0.6), stamp))
+    assert forces.sent == []
+    assert node.dropped == {'/joint/effort_command': 1}
+    assert 'implausible effort command 1e+12 N m' in node.last_drop
+    assert 'refuse_torque_above = 200 N m' in node.last_drop
+    on_effort(effort_to_msg(EffortCommand(60.0, 0.6), stamp))
+    (_, _, sent, _), = forces.sent
+    assert max(abs(force) for force in sent) == pytest.approx(510.0)
+    assert node.saturations == 1
 
 
 def lockstep_run(geometry, samples=20, period_ns=2_000_000):
