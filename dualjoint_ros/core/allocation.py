@@ -184,9 +184,7 @@ def allocate(j_1, j_2, gamma, tau, mode='two_norm', force_limit=510.0, blend_wei
         elif abs(p) > limit:
             low, high = math.inf, -math.inf
     if low <= high and _isfinite(p_1) and _isfinite(p_2):
-        s = n_1 * f_1 + n_2 * f_2
-        if s != s:  # only for absurd inputs (inf - inf): fall back to the 2-norm point
-            s = 0.0
+        s = n_1 * f_1 + n_2 * f_2  # finite: p is, and so are the mode's terms added to it
         s = low if s < low else high if s > high else s
         f_1 = min(max(p_1 + s * n_1, -limit), limit)  # clamp only removes rounding
         f_2 = min(max(p_2 + s * n_2, -limit), limit)

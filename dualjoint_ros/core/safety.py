@@ -19,11 +19,9 @@ class InputWatchdog:
         self.timeout_ns = int(timeout * 1e9)
 
     def arrived(self, now_ns):
-        """Record a good input at now_ns; return True when this ends a stale period."""
+        """Record a good input at now_ns (it ends a stale period)."""
         self.last_ns = now_ns
-        recovered = self.tripped
         self.tripped = False
-        return recovered
 
     def age(self, now_ns):
         """Return the input's age in s, or None before the first input."""

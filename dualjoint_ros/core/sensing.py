@@ -11,10 +11,11 @@ uses the better-conditioned equation.  On gamma in (psi - pi, pi) the rule is un
 
 Lengths must be finite and lie in the physical range [k, k + 2 r].  Readings up to
 ``LENGTH_TOLERANCE`` = 1e-4 m outside it (noise, calibration) are clamped into it; readings
-farther out raise ``SensorRangeError``.
+farther out (or not numbers) are unusable, and the monitor says which and why.
 
-``SensorFaultMonitor`` is the per-sample fault detection the sensor fusion uses: it checks
-every reading, compares the two equations and falls back to the healthy sensor alone.
+``SensorFaultMonitor`` is the one implementation of the rule: per sample it checks every
+reading, applies eqs. (3)-(4) with the paper's selection, compares the two equations and falls
+back to the healthy sensor alone, resolving its sign from the angle before.
 """
 
 from dataclasses import dataclass
@@ -24,7 +25,6 @@ from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.validation import at_least, integer_at_least, positive_number
 
 __all__ = [
-    'AngleEstimate',
     'DEFAULT_VELOCITY_CUTOFF_HZ',
     'DEFAULT_VELOCITY_METHOD',
     'FilteredDifference',
@@ -32,17 +32,14 @@ __all__ = [
     'LENGTH_TOLERANCE',
     'SensingError',
     'SensorFaultMonitor',
-    'SensorRangeError',
     'VELOCITY_METHODS',
-    'angle_from_one_sensor',
-    'estimate_angle',
     'fused_velocity',
     'MIN_MOMENT_ARM',
     'velocity_from_length_rates',
 ]
 
 LENGTH_TOLERANCE = 1e-4
-"""Lengths (m) this far outside [k, k + 2 r] are clamped into it; farther out they raise."""
+"""Lengths (m) this far outside [k, k + 2 r] are clamped into it; farther out, unusable."""
 
 VELOCITY_METHODS = ('length_rates', 'filtered_difference')
 
@@ -66,27 +63,6 @@ class SensingError(ValueError):
     """A sensing parameter or non-length input is invalid."""
 
 
-class SensorRangeError(ValueError):
-    """An actuator length is non-finite or outside [k, k + 2 r] beyond LENGTH_TOLERANCE."""
-
-
-@dataclass(frozen=True, slots=True)
-class AngleEstimate:
-    """
-    Joint angle from both lengths (eqs. 3-4) with both single-sensor values.
-
-    ``gamma_from_rho_1`` is eq. (3) and ``gamma_from_rho_2`` eq. (4), each on its principal
-    branch (valid only on its side of the dead centre); ``source`` names the equation the
-    selection rule used.
-    """
-
-    gamma: float
-    gamma_from_rho_1: float
-    gamma_from_rho_2: float
-    disagreement: float
-    source: str
-
-
 @dataclass(frozen=True, slots=True)
 class FusionResult:
     """
@@ -103,18 +79,6 @@ class FusionResult:
     source: str
     status_level: str
     reason: str
-
-
-def _check_length(name, rho, low, high):
-    """Return rho clamped into [low, high], or raise SensorRangeError (see LENGTH_TOLERANCE)."""
-    try:
-        value = float(rho)
-    except (TypeError, ValueError):
-        raise SensorRangeError(f'{name} must be a number in m, got {rho!r}') from None
-    problem = _length_problem(value, low, high)
-    if problem:
-        raise SensorRangeError(f'{name} {problem}')
-    return min(max(value, low), high)
 
 
 def _length_problem(value, low, high):
@@ -143,54 +107,6 @@ def _branch(sensor, a, psi, near):
         return a if abs(a - near) <= abs(-a - near) else -a
     low, high = psi - a, psi + a
     return low if abs(low - near) <= abs(high - near) else high
-
-
-def _check_geometry(geometry):
-    if not isinstance(geometry, Geometry):
-        raise SensingError(f'geometry must be a Geometry, got {type(geometry).__name__}')
-
-
-def estimate_angle(geometry, rho_1, rho_2):
-    """
-    Return the joint angle from both actuator lengths (eqs. 3-4 with the paper's rule).
-
-    gamma is eq. (3) when rho_1 > rho_2, else eq. (4).  Raises SensorRangeError for a length
-    that is non-finite or outside [k, k + 2 r] by more than LENGTH_TOLERANCE.
-    """
-    _check_geometry(geometry)
-    low, high = geometry.length_limits
-    rho_1 = _check_length('rho_1', rho_1, low, high)
-    rho_2 = _check_length('rho_2', rho_2, low, high)
-    from_1 = _arccos_of_length(geometry, rho_1)
-    from_2 = geometry.psi - _arccos_of_length(geometry, rho_2)
-    if rho_1 > rho_2:
-        gamma, source = from_1, 'rho_1'
-    else:
-        gamma, source = from_2, 'rho_2'
-    return AngleEstimate(gamma, from_1, from_2, abs(from_1 - from_2), source)
-
-
-def angle_from_one_sensor(geometry, sensor, rho, previous_gamma):
-    """
-    Return the joint angle from one actuator length alone (eq. 3 or 4, sign resolved).
-
-    sensor 1: gamma = +-arccos(...); sensor 2: gamma = psi -+ arccos(...).  Of the two
-    branches the one nearest ``previous_gamma`` (rad) is returned.  Used when the other
-    sensor has failed.
-    """
-    _check_geometry(geometry)
-    if sensor not in (1, 2) or isinstance(sensor, bool):
-        raise SensingError(f'sensor must be 1 or 2, got {sensor!r}')
-    try:
-        previous = float(previous_gamma)
-    except (TypeError, ValueError):
-        raise SensingError(f'previous_gamma must be a number in rad, got {previous_gamma!r}'
-                           ) from None
-    if not math.isfinite(previous):
-        raise SensingError(f'previous_gamma must be finite, got {previous!r}')
-    low, high = geometry.length_limits
-    rho = _check_length(_NAMES[sensor - 1], rho, low, high)
-    return _branch(sensor, _arccos_of_length(geometry, rho), geometry.psi, previous)
 
 
 def velocity_from_length_rates(j_1, j_2, rho_1_dot, rho_2_dot):
@@ -225,11 +141,6 @@ class FilteredDifference:
         self._previous = None
         self._velocity = 0.0
 
-    @property
-    def velocity(self):
-        """Return the last filtered velocity (rad/s)."""
-        return self._velocity
-
     def update(self, gamma, dt):
         """
         Return the filtered velocity (rad/s) after angle sample gamma (rad), dt (s) later.
@@ -247,11 +158,9 @@ class FilteredDifference:
         self._velocity += (1.0 - math.exp(-self._omega * dt)) * (raw - self._velocity)
         return self._velocity
 
-    def reset(self, gamma=None):
-        """Zero the velocity; the next update differences from gamma (rad) if given."""
-        if gamma is not None and not math.isfinite(gamma):
-            raise SensingError(f'reset gamma must be finite or None, got {gamma!r}')
-        self._previous = None if gamma is None else float(gamma)
+    def reset(self):
+        """Zero the velocity; the next update only initialises."""
+        self._previous = None
         self._velocity = 0.0
 
 
@@ -329,7 +238,8 @@ class SensorFaultMonitor:
                  '_recover_samples', '_ref_age', '_ref_gamma', '_ref_inc', '_residual',
                  '_suspect', '_threshold', '_track', '_window_residual')
 
-    _BOTH, _ONLY_1, _ONLY_2, _ERROR = 0, 1, 2, 3
+    # _mode: both sensors in use, the index (1 or 2) of the only healthy one, or none.
+    _BOTH, _ERROR = 0, 3
 
     def __init__(self, disagreement_threshold=0.02, detect_samples=5, recover_samples=50,
                  min_sensitivity=2.5e-3):

@@ -11,15 +11,12 @@ import pytest
 from dualjoint_ros.core import sensing
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.sensing import (
-    angle_from_one_sensor,
-    estimate_angle,
     FilteredDifference,
     fused_velocity,
     FusionResult,
     MIN_MOMENT_ARM,
     SensingError,
     SensorFaultMonitor,
-    SensorRangeError,
     velocity_from_length_rates,
 )
 
@@ -45,42 +42,59 @@ def noisy_lengths(gammas, rng):
     return np.round((exact + rng.normal(0.0, LENGTH_NOISE, exact.shape)) / QUANTUM) * QUANTUM
 
 
-# ---------------------------------------------------------------- estimate_angle (eqs. 3-4)
+# ---------------------------------------------------------------- the paper's rule (eqs. 3-4)
+
+def fused(rho_1, rho_2):
+    """Return the FusionResult of one sample on a fresh monitor: the paper's rule alone."""
+    return SensorFaultMonitor().update(rho_1, rho_2, GEOMETRY)
+
+
+def _arccos(rho):
+    lam, r = GEOMETRY.lam, GEOMETRY.r
+    return math.acos(min(max((lam * lam + r * r - rho * rho) / (2 * lam * r), -1.0), 1.0))
+
+
+def eq_3(rho_1):
+    """Eq. (3), computed here independently: gamma from rho_1 on its principal branch."""
+    return _arccos(rho_1)
+
+
+def eq_4(rho_2):
+    """Eq. (4), computed here independently: gamma from rho_2 on its principal branch."""
+    return PSI - _arccos(rho_2)
+
 
 @settings(max_examples=300, deadline=None)
 @given(st.floats(PSI - math.pi + 0.01, math.pi - 0.01))
 def test_round_trip_over_the_range_of_motion(gamma):
     rho_1, rho_2 = GEOMETRY.lengths(gamma)
-    estimate = estimate_angle(GEOMETRY, rho_1, rho_2)
-    assert abs(estimate.gamma - gamma) < 1e-9
-    assert estimate.source == ('rho_1' if rho_1 > rho_2 else 'rho_2')
+    result = fused(rho_1, rho_2)
+    assert abs(result.gamma - gamma) < 1e-9
+    assert result.source == ('rho_1' if rho_1 > rho_2 else 'rho_2')
 
 
 @settings(max_examples=200, deadline=None)
 @given(st.floats(0.01, PSI - 0.01))
 def test_both_equations_agree_inside_the_load_sharing_range(gamma):
-    estimate = estimate_angle(GEOMETRY, *GEOMETRY.lengths(gamma))
-    assert abs(estimate.gamma_from_rho_1 - gamma) < 1e-6
-    assert abs(estimate.gamma_from_rho_2 - gamma) < 1e-6
-    assert estimate.disagreement == pytest.approx(
-        abs(estimate.gamma_from_rho_1 - estimate.gamma_from_rho_2), abs=0.0)
-    assert estimate.disagreement < 2e-6
+    result = fused(*GEOMETRY.lengths(gamma))
+    assert result.status_level == 'OK' and result.healthy_1 and result.healthy_2
+    assert abs(result.gamma - gamma) < 1e-6
+    assert result.disagreement < 2e-6
 
 
-def test_single_equations_are_principal_branches_outside_the_range():
+def test_outside_the_range_the_rule_takes_the_equation_that_sees_the_sign():
     gamma = -0.2  # eq. (3) cannot see the sign: it gives |gamma|
-    estimate = estimate_angle(GEOMETRY, *GEOMETRY.lengths(gamma))
-    assert estimate.gamma == pytest.approx(gamma, abs=1e-12)
-    assert estimate.source == 'rho_2'
-    assert estimate.gamma_from_rho_1 == pytest.approx(0.2, abs=1e-12)
-    assert estimate.disagreement == pytest.approx(0.4, abs=1e-12)
+    rho_1, rho_2 = GEOMETRY.lengths(gamma)
+    assert eq_3(rho_1) == pytest.approx(0.2, abs=1e-12)
+    result = fused(rho_1, rho_2)
+    assert result.gamma == pytest.approx(gamma, abs=1e-12)
+    assert result.source == 'rho_2'
+    assert result.disagreement < 1e-9  # the sign resolved, both sensors agree
 
 
 def test_dead_centres_are_exact():
-    assert estimate_angle(GEOMETRY, K, GEOMETRY.lengths(0.0)[1]).gamma == pytest.approx(
-        0.0, abs=1e-7)
-    assert estimate_angle(GEOMETRY, GEOMETRY.lengths(PSI)[0], K).gamma == pytest.approx(
-        PSI, abs=1e-7)
+    assert fused(K, GEOMETRY.lengths(0.0)[1]).gamma == pytest.approx(0.0, abs=1e-7)
+    assert fused(GEOMETRY.lengths(PSI)[0], K).gamma == pytest.approx(PSI, abs=1e-7)
 
 
 def test_selection_rule_beats_each_equation_under_equal_noise():
@@ -88,8 +102,7 @@ def test_selection_rule_beats_each_equation_under_equal_noise():
     gammas = rng.uniform(math.radians(5.0), math.radians(85.0), 20000)
     exact = np.array([GEOMETRY.lengths(g) for g in gammas])
     noisy = exact + rng.normal(0.0, LENGTH_NOISE, exact.shape)
-    estimates = [estimate_angle(GEOMETRY, a, b) for a, b in noisy]
-    errors = np.array([(e.gamma, e.gamma_from_rho_1, e.gamma_from_rho_2) for e in estimates])
+    errors = np.array([(fused(a, b).gamma, eq_3(a), eq_4(b)) for a, b in noisy])
     errors -= gammas[:, None]
     rms_rule, rms_3, rms_4 = np.sqrt(np.mean(errors ** 2, axis=0))
     print(f'\nangle RMS, noise 1e-5 m, gamma in (5, 85) deg: rule {rms_rule:.3e} rad, '
@@ -100,41 +113,44 @@ def test_selection_rule_beats_each_equation_under_equal_noise():
     assert rms_rule < 0.5 * min(rms_3, rms_4)
 
 
+def branch_nearest(sensor, rho, near):
+    """Return sensor's angle from rho on the sign branch nearest to near (independently)."""
+    a = _arccos(min(max(rho, K), K_MAX))
+    candidates = (a, -a) if sensor == 1 else (PSI - a, PSI + a)
+    return min(candidates, key=lambda angle: abs(angle - near))
+
+
 # ---------------------------------------------------------------- single-sensor fallback
+
+def one_sensor_after(previous, sensor, rho):
+    """Return the angle from sensor's rho alone, after a healthy sample at previous (rad)."""
+    monitor = SensorFaultMonitor()
+    monitor.update(*GEOMETRY.lengths(previous), GEOMETRY)
+    result = monitor.update(rho if sensor == 1 else math.nan, rho if sensor == 2 else math.nan,
+                            GEOMETRY)
+    assert result.status_level == 'WARN' and result.source == f'rho_{sensor}', result
+    return result.gamma
+
 
 @pytest.mark.parametrize('gamma, previous', [
     (-0.03, -0.02), (0.03, 0.02), (-0.3, -0.29), (0.5, 0.49), (1.2, 1.21)])
 def test_sensor_1_alone_resolves_the_sign_from_the_previous_angle(gamma, previous):
     rho_1 = GEOMETRY.lengths(gamma)[0]
-    assert angle_from_one_sensor(GEOMETRY, 1, rho_1, previous) == pytest.approx(gamma, abs=1e-9)
+    assert one_sensor_after(previous, 1, rho_1) == pytest.approx(gamma, abs=1e-9)
     # The other branch is returned when the history points to it.
-    assert angle_from_one_sensor(GEOMETRY, 1, rho_1, -previous) == pytest.approx(
-        -gamma, abs=1e-9)
+    assert one_sensor_after(-previous, 1, rho_1) == pytest.approx(-gamma, abs=1e-9)
 
 
 @pytest.mark.parametrize('gamma, previous', [
     (PSI + 0.03, PSI + 0.02), (PSI - 0.03, PSI - 0.02), (0.3, 0.31), (PSI + 0.4, PSI + 0.39)])
 def test_sensor_2_alone_resolves_the_sign_from_the_previous_angle(gamma, previous):
     rho_2 = GEOMETRY.lengths(gamma)[1]
-    assert angle_from_one_sensor(GEOMETRY, 2, rho_2, previous) == pytest.approx(gamma, abs=1e-9)
-    assert angle_from_one_sensor(GEOMETRY, 2, rho_2, 2 * PSI - previous) == pytest.approx(
+    assert one_sensor_after(previous, 2, rho_2) == pytest.approx(gamma, abs=1e-9)
+    assert one_sensor_after(2 * PSI - previous, 2, rho_2) == pytest.approx(
         2 * PSI - gamma, abs=1e-9)
 
 
-def test_single_sensor_input_errors():
-    with pytest.raises(SensingError, match='sensor must be 1 or 2'):
-        angle_from_one_sensor(GEOMETRY, 3, 0.22, 0.5)
-    with pytest.raises(SensingError, match='sensor must be 1 or 2'):
-        angle_from_one_sensor(GEOMETRY, True, 0.22, 0.5)
-    with pytest.raises(SensingError, match='previous_gamma must be finite'):
-        angle_from_one_sensor(GEOMETRY, 1, 0.22, math.nan)
-    with pytest.raises(SensorRangeError, match='rho_2 = 0.4 m is too long'):
-        angle_from_one_sensor(GEOMETRY, 2, 0.4, 0.5)
-    with pytest.raises(SensingError, match='geometry must be a Geometry'):
-        angle_from_one_sensor(None, 1, 0.22, 0.5)
-
-
-# ---------------------------------------------------------------- typed length errors
+# ---------------------------------------------------------------- unusable lengths, named
 
 @pytest.mark.parametrize('rho_1, rho_2, pattern', [
     (math.nan, 0.22, r'rho_1 non-finite \(nan\)'),
@@ -142,21 +158,21 @@ def test_single_sensor_input_errors():
     (0.22, -math.inf, r'rho_2 non-finite \(-inf\)'),
     (0.3002, 0.22, r'rho_1 = 0.3002 m is too long: above the allowed range \[0.2, 0.3\] m'),
     (0.22, 0.1998, r'rho_2 = 0.1998 m is too short: below the allowed range \[0.2, 0.3\] m'),
-    ('abc', 0.22, r'rho_1 must be a number'),
+    ('abc', 0.22, r'rho_1 non-finite \(nan\)'),  # not a number: read as NaN, a dropout
+    (0.22, 0.4, r'rho_2 = 0.4 m is too long'),
 ])
-def test_length_errors_name_the_sensor_value_and_range(rho_1, rho_2, pattern):
-    with pytest.raises(SensorRangeError, match=pattern):
-        estimate_angle(GEOMETRY, rho_1, rho_2)
+def test_unusable_lengths_are_named_with_the_value_and_range(rho_1, rho_2, pattern):
+    result = fused(rho_1, rho_2)
+    assert result.status_level == 'WARN', result  # the other sensor carries on alone
+    assert re.search(pattern, result.reason), result.reason
 
 
 def test_lengths_within_the_tolerance_are_clamped():
     assert sensing.LENGTH_TOLERANCE == 1e-4
-    rho_2 = GEOMETRY.lengths(0.0)[1]
-    estimate = estimate_angle(GEOMETRY, K - 0.9e-4, rho_2)
-    assert estimate.gamma_from_rho_1 == pytest.approx(0.0, abs=1e-7)  # acos(1 - 1 ulp)
-    estimate = estimate_angle(GEOMETRY, K_MAX + 0.9e-4, GEOMETRY.lengths(math.pi)[1])
-    assert estimate.gamma == pytest.approx(math.pi, abs=1e-12)
-    assert math.isfinite(estimate.gamma_from_rho_2)
+    result = fused(K - 0.9e-4, GEOMETRY.lengths(0.0)[1])
+    assert result.status_level == 'OK' and result.gamma == pytest.approx(0.0, abs=1e-7)
+    result = fused(K_MAX + 0.9e-4, GEOMETRY.lengths(math.pi)[1])
+    assert result.status_level == 'OK' and result.gamma == pytest.approx(math.pi, abs=1e-12)
 
 
 # ---------------------------------------------------------------- velocity
@@ -197,17 +213,14 @@ def test_filtered_difference_matches_the_first_order_closed_form():
 
 def test_filtered_difference_bad_steps_do_not_corrupt_state():
     filt = FilteredDifference(50.0)
-    filt.reset(0.0)
-    for n in range(1, 100):
-        filt.update(0.5 * n * DT, DT)
-    last = filt.velocity
+    for n in range(0, 100):
+        last = filt.update(0.5 * n * DT, DT)
     for gamma, dt in ((1.0, 0.0), (1.0, -DT), (1.0, math.nan), (math.nan, DT), (math.inf, DT)):
         assert filt.update(gamma, dt) == last
     # The sequence continues as though the bad samples never happened.
     assert filt.update(0.5 * 100 * DT, DT) == pytest.approx(0.5, rel=1e-6)
     filt.reset()
-    assert filt.velocity == 0.0
-    assert filt.update(2.0, DT) == 0.0
+    assert filt.update(2.0, DT) == 0.0  # only initialises again
 
 
 @pytest.mark.parametrize('cutoff', [0.0, -1.0, math.nan, math.inf, True, '10'])
@@ -223,7 +236,7 @@ def test_velocity_methods_under_plant_noise():
     lengths = noisy_lengths(gamma, rng)
     exact_j = np.array([GEOMETRY.jacobian(g) for g in gamma])
     rates = exact_j * gamma_dot[:, None] + rng.normal(0.0, RATE_NOISE, exact_j.shape)
-    estimated = np.array([estimate_angle(GEOMETRY, a, b).gamma for a, b in lengths])
+    estimated = np.array([fused(a, b).gamma for a, b in lengths])
     settled = t >= 0.5
     least_squares = np.array([
         velocity_from_length_rates(*GEOMETRY.jacobian(g), a, b)
@@ -232,7 +245,6 @@ def test_velocity_methods_under_plant_noise():
     rms_fd = {}
     for cutoff in (10.0, 20.0, 30.0, 40.0, 60.0):
         filt = FilteredDifference(cutoff)
-        filt.reset(estimated[0])
         velocity = np.array([filt.update(g, DT) for g in estimated])
         rms_fd[cutoff] = math.sqrt(np.mean((velocity - gamma_dot)[settled] ** 2))
     print(f'\nvelocity RMS at 500 Hz: length rates (eq. 5 LS) {rms_ls:.4f} rad/s; filtered '
@@ -337,8 +349,7 @@ def test_stuck_sensor_is_detected_and_attributed(sensor, t_fault):
     lengths[k0:, sensor - 1] = lengths[k0, sensor - 1]
     results = run_monitor(lengths)
     # Independent disagreement: each sensor's angle on its branch nearest the true angle.
-    truth = [abs(angle_from_one_sensor(GEOMETRY, 1, a, g)
-                 - angle_from_one_sensor(GEOMETRY, 2, b, g)) > 0.02
+    truth = [abs(branch_nearest(1, a, g) - branch_nearest(2, b, g)) > 0.02
              for (a, b), g in zip(lengths, gamma, strict=True)]
     onset = first_run_start(truth, 5)
     assert onset > k0
