@@ -5,7 +5,6 @@ import math
 import pytest
 
 from dualjoint_ros.core.reference_track import (
-    CHECK_SAMPLES,
     EXTRAPOLATION,
     ReferenceTimeline,
     ReferenceTrack,
@@ -115,9 +114,8 @@ def test_a_trajectory_beyond_the_limits_is_refused_and_changes_nothing(offsets, 
 
 
 def test_a_cubic_that_overshoots_between_waypoints_is_refused():
-    """Both waypoints are in range; the cubic between them is not (checked at 1/8 steps)."""
+    """Both waypoints are in range; the cubic between them is not (checked at inner points)."""
     points = (Point(1.40, 2.0, None), Point(1.40, -2.0, None))
-    assert CHECK_SAMPLES == 8
     with pytest.raises(TrajectoryRefusedError, match=r'between points\[0\] and points\[1\]'):
         track_with((1.0, 1.5), points, before=Point(1.35, 0.0, 0.0))
 

@@ -168,10 +168,10 @@ def test_unusable_lengths_are_named_with_the_value_and_range(rho_1, rho_2, patte
 
 
 def test_lengths_within_the_tolerance_are_clamped():
-    assert sensing.LENGTH_TOLERANCE == 1e-4
-    result = fused(K - 0.9e-4, GEOMETRY.lengths(0.0)[1])
+    inside = 0.9 * sensing.LENGTH_TOLERANCE
+    result = fused(K - inside, GEOMETRY.lengths(0.0)[1])
     assert result.status_level == 'OK' and result.gamma == pytest.approx(0.0, abs=1e-7)
-    result = fused(K_MAX + 0.9e-4, GEOMETRY.lengths(math.pi)[1])
+    result = fused(K_MAX + inside, GEOMETRY.lengths(math.pi)[1])
     assert result.status_level == 'OK' and result.gamma == pytest.approx(math.pi, abs=1e-12)
 
 
