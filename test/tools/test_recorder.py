@@ -32,7 +32,8 @@ import yaml
 
 from dualjoint_ros.nodes.base import LOOP_QOS
 from dualjoint_ros.tools import recorder
-from dualjoint_ros.tools.recorder import bag_qos, BagWriter, MCAP_END, repair, TOPICS
+from dualjoint_ros.tools.bag_storage import BagWriter, MCAP_END, repair
+from dualjoint_ros.tools.recorder import bag_qos, TOPICS
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 PROGRESS = re.compile(r'^\[recorder\]\s+[\d.]+ s\s+(\d+) messages', re.MULTILINE)
