@@ -21,6 +21,7 @@ EXECUTABLES = {
     'relay_ring': 'dualjoint_ros.tools.relay_ring:main',
     'experiment': 'dualjoint_ros.tools.experiment:main',
     'send_trajectory': 'dualjoint_ros.tools.send_trajectory:main',
+    'live_view': 'dualjoint_ros.live_view.node:main',
 }
 
 setup(
@@ -30,7 +31,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.json')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
