@@ -25,10 +25,17 @@ def _default(value):
     return str(value)
 
 
+def documented_classes():
+    """Return the node classes whose parameters docs/nodes.md lists: the loop, then the tools."""
+    from dualjoint_ros.live_view.node import LiveViewNode
+
+    return NODE_CLASSES + (LiveViewNode,)
+
+
 def markdown():
     """Return one Markdown table per node: name, unit, allowed values, default, live."""
     parts = []
-    for node_class in NODE_CLASSES:
+    for node_class in documented_classes():
         parts += [f'#### {node_class.NODE_NAME}', '',
                   '| parameter | unit | allowed | default | live | description |',
                   '|---|---|---|---|---|---|']

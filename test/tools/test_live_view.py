@@ -158,6 +158,47 @@ def test_reference_angle_is_the_waypoint_in_force():
     assert reference_angle(None, 0, 0) is None
 
 
+def test_scene_and_schema_modules_never_import_rclpy_or_messages():
+    import ast
+
+    forbidden = re.compile(r'^(rclpy|rcl_interfaces|std_msgs|sensor_msgs|trajectory_msgs|'
+                           r'diagnostic_msgs|msg_adapters|foxglove)(\.|$)')
+    for name in ('scene.py', 'schemas.py'):
+        tree = ast.parse((ROOT / 'dualjoint_ros' / 'live_view' / name).read_text())
+        imported = [alias.name for node in ast.walk(tree) if isinstance(node, ast.Import)
+                    for alias in node.names]
+        imported += [node.module for node in ast.walk(tree)
+                     if isinstance(node, ast.ImportFrom) and node.module]
+        assert not [m for m in imported if forbidden.match(m)], (name, imported)
+
+
+def _layout_leaves(tree):
+    if isinstance(tree, str):
+        return [tree]
+    return _layout_leaves(tree['first']) + _layout_leaves(tree['second'])
+
+
+def test_layout_panels_have_configs_and_use_served_topics():
+    import json
+
+    layout = json.loads((ROOT / 'config' / 'foxglove_layout.json').read_text())
+    leaves = _layout_leaves(layout['layout'])
+    assert sorted(leaves) == sorted(layout['configById'])
+    kinds = {leaf.split('!')[0] for leaf in leaves}
+    assert {'3D', 'Plot', 'DiagnosticSummary', 'Parameters'} <= kinds
+    served = {'/' + t.lstrip('/') for t in TOPICS} | {'/' + SCENE_CHANNEL}
+    scripts = {re.search(r'output = "([^"]+)"', node['sourceCode']).group(1)
+               for node in layout['userNodes'].values()}
+    for node in layout['userNodes'].values():
+        inputs = re.search(r'inputs = \[([^\]]*)\]', node['sourceCode']).group(1)
+        assert set(re.findall(r'"([^"]+)"', inputs)) <= served
+    for config in layout['configById'].values():
+        for plotted in config.get('paths', []):
+            topic = plotted['value'].split('.')[0]
+            assert topic in served | scripts, plotted
+    assert layout['configById']['3D!joint']['topics'] == {'/' + SCENE_CHANNEL: {'visible': True}}
+
+
 # -- the server over the running loop ---------------------------------------------------------
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                         reliability=ReliabilityPolicy.RELIABLE)
