@@ -382,6 +382,33 @@ def test_actuator_colour_shows_a_declared_actuator_failure(loop, client):
 
 
 @pytest.mark.ros
+def test_actuator_colour_shows_a_length_sensor_fault_found_by_the_fusion(loop, client):
+    from foxglove_ws import wait
+
+    probe = loop['probe']
+    c = client()
+    sub, channel = c.subscribe('/' + SCENE_CHANNEL)
+    results = probe.set_parameters('hydraulic_plant', {'fault.sensor_1.mode': 'bias',
+                                                       'fault.sensor_1.magnitude': 0.02})
+    assert all(result.successful for result in results), results
+    try:
+        def orange():
+            scene = _scene(c, sub, channel)
+            if not scene or 'actuator_1' not in scene[1]:
+                return None
+            meta = {kv['key']: kv['value'] for kv in scene[1]['actuator_1']['metadata']}
+            return meta['state'] == 'sensor_fault' and scene
+        scene = wait(orange, 15)
+        assert scene, loop['diagnostics'].get('/sensor_fusion')
+        color = scene[1]['actuator_1']['cylinders'][0]['color']
+        assert (color['r'], color['g']) == (pytest.approx(COLORS['sensor_fault'][0]),
+                                            pytest.approx(COLORS['sensor_fault'][1]))
+    finally:
+        probe.set_parameters('hydraulic_plant', {'fault.sensor_1.mode': 'none',
+                                                 'fault.sensor_1.magnitude': 0.0})
+
+
+@pytest.mark.ros
 def test_parameters_are_read_and_set_through_the_nodes_with_their_refusals(loop, client):
     from foxglove_ws import wait
 
@@ -440,6 +467,15 @@ def test_survives_disconnect_second_client_garbage_and_a_node_restart(loop, clie
     assert abs(last.position[0] - 0.785) < 0.3
     assert loop['view'].poll() is None
     assert wait(lambda: loop['diagnostics'].get('/sensor_fusion', (9,))[0] == OK, 10)
+
+
+@pytest.mark.ros
+def test_a_port_in_use_is_refused_at_start_with_exit_code_1(loop):
+    process = loop['processes'].start('live_view', '-p', f'port:={loop["port"]}',
+                                      label='live_view_same_port')
+    assert process.wait(30) == 1
+    log = loop['processes'].log(process)
+    assert 'invalid parameter' in log and f'127.0.0.1:{loop["port"]}' in log, log
 
 
 @pytest.mark.ros
