@@ -11,7 +11,8 @@ are best effort, so the loop's reliable publishers never wait for the viewer.  T
 geometry parameters, the latest joint/state and joint/reference, and the nodes' diagnostics.
 With ``parameters`` = read or read_write, the protocol's parameter capability forwards get and
 set requests to the nodes' parameter services (names ``/<node>.<parameter>``, as Foxglove's
-ROS 2 bridge names them); a refused set is reported to the client with the node's reason.
+ROS 2 bridge names them); a refused set is reported to the client with the node's reason, and
+changes announced on /parameter_events are pushed to the clients subscribed to those names.
 
 The SDK calls the listener from its own threads; everything that touches rclpy runs on the
 node's executor (a task queue drained by a timer), the SDK thread only waits for the answer.
@@ -27,7 +28,7 @@ import foxglove
 from foxglove import Channel, Context, Schema
 from foxglove.channels import SceneUpdateChannel
 from foxglove.websocket import Capability, ServerListener, StatusLevel
-from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.msg import ParameterEvent, ParameterType
 from rclpy.parameter import Parameter as RosParameter
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -316,6 +317,10 @@ class LiveViewNode(DualJointNode):
         self.server = self._start_server()
         if self.parameter_bridge is not None:
             self.parameter_bridge.server = self.server
+            # Changes made anywhere (ros2 param set, another client) reach the clients that
+            # subscribed to parameter updates (the SDK sends each client only its names).
+            self.create_subscription(ParameterEvent, '/parameter_events',
+                                     self._parameter_event, 50)
         self.create_timer(SERVICE_PERIOD, self._service)
         self.create_timer(1.0 / self.params['scene_rate_hz'], self._publish_scene)
         self._sync_subscriptions()
@@ -434,6 +439,14 @@ class LiveViewNode(DualJointNode):
         self.scene_channel.log(scene_update(entities, now, names=self._drawn), log_time=now)
         self._drawn = tuple(entity.id for entity in entities)
         self.scene_updates += 1
+
+    def _parameter_event(self, event):
+        if event.node not in self.parameter_bridge.clients or self.server is None:
+            return
+        changed = [foxglove_parameter(f'{event.node}.{p.name}', p.value)
+                   for p in (*event.new_parameters, *event.changed_parameters)]
+        if changed:
+            self.server.publish_parameter_values(changed)
 
     # -- diagnostics and shutdown --------------------------------------------------------------
     def diagnostic_report(self, now_ns):

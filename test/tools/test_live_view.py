@@ -430,7 +430,15 @@ def test_parameters_are_read_and_set_through_the_nodes_with_their_refusals(loop,
     messages = [s['message'] for s in wait(lambda: len(c.statuses()) >= 2 and c.statuses(), 5)]
     assert any('inertia_estimate' in m and 'out of range' in m for m in messages), messages
     assert any('geometry.r' in m and 'read-only' in m for m in messages), messages
-    loop['probe'].set_parameters('joint_controller', {'pid.pole': 5.0})
+    c.send_json({'op': 'subscribeParameterUpdates',
+                 'parameterNames': ['/joint_controller.pid.pole']})
+    time.sleep(0.5)
+    loop['probe'].set_parameters('joint_controller', {'pid.pole': 5.0})  # as ros2 param set
+
+    def pushed():
+        return [p for m in list(c.json) if m.get('op') == 'parameterValues' and 'id' not in m
+                for p in m['parameters'] if p['name'] == '/joint_controller.pid.pole']
+    assert wait(pushed, 5) and pushed()[-1]['value'] == 5.0, c.json[-3:]
 
 
 @pytest.mark.ros
