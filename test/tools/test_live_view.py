@@ -199,6 +199,28 @@ def test_layout_panels_have_configs_and_use_served_topics():
     assert layout['configById']['3D!joint']['topics'] == {'/' + SCENE_CHANNEL: {'visible': True}}
 
 
+def test_a_namespace_moves_every_channel_and_the_served_nodes(domain_id):
+    from rclpy.parameter import Parameter
+    from ros_helpers import private_context
+
+    from dualjoint_ros.live_view.node import LiveViewNode
+
+    with private_context(domain_id) as context:
+        node = LiveViewNode(context=context, namespace='/joint2', parameter_overrides=[
+            Parameter('port', value=0), Parameter('parameter_nodes',
+                                                  value='joint_controller, /other/node')])
+        try:
+            topics = sorted(channel.topic() for channel in node.channels.values())
+            assert topics == sorted(['/diagnostics'] + [f'/joint2/{t}' for t in TOPICS
+                                                        if not t.startswith('/')])
+            assert node.scene_channel.topic() == '/joint2/dualjoint/scene'
+            assert sorted(node.parameter_bridge.clients) == ['/joint2/joint_controller',
+                                                             '/other/node']
+            assert node.server.port > 0
+        finally:
+            node.destroy_node()
+
+
 # -- the server over the running loop ---------------------------------------------------------
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                         reliability=ReliabilityPolicy.RELIABLE)
