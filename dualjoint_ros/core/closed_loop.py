@@ -5,8 +5,9 @@ In-process closed-loop simulation: the core objects the nodes chain, sample for 
 run (``config/lockstep.yaml``), in the same order and with the same timing:
 
 1. hydraulic_plant: ``JointPlant`` starts at rest at ``initial_angle`` and first advances one
-   period with no command (its watchdog centres the valves until a command arrives), so the
-   first sample the loop sees is stamped t_1 = period;
+   period with no command (its watchdog centres the valves until a command arrives: the
+   plant's hold, ``advance(..., valves_centred=True)``), so the first sample the loop sees is
+   stamped t_1 = period;
 2. sensor_fusion: ``SensorFaultMonitor.update`` turns the measured lengths (and, for its
    fault isolation, rates) of sample k into gamma (eqs. 3-4), the velocity is the
    least-squares solution of eq. (5) from the measured length rates (``fused_velocity``:
@@ -23,7 +24,9 @@ run (``config/lockstep.yaml``), in the same order and with the same timing:
    (declared by ``failed_actuator`` or detected; both failed: zero force);
 5. hydraulic_plant: the commands, clamped to +-force_limit, are held over [t_k, t_k+1]
    (``JointPlant.advance(period)``): one sample of transport delay, as in lockstep, where the
-   plant takes its next step when the answer to its latest sample arrives.
+   plant takes its next step when the answer to its latest sample arrives.  A sample the
+   fusion cannot answer (both sensors faulty) gets no command: the plant's watchdog centres
+   the valves, so the next period is simulated holding (not at zero force).
 
 Stamps are integer nanoseconds, k * round(period * 1e9), converted as the nodes convert them,
 so the result is deterministic and, with the same seed and parameters, follows the lockstep
@@ -248,7 +251,7 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
     step, update, jacobian = controller.step, monitor.update, geometry.jacobian
     advance, filtered = plant.advance, difference.update
     limit = float(force_limit)
-    sample = advance(0.0, 0.0, period)  # the first period: no command yet, valves centred
+    sample = advance(0.0, 0.0, period, True)  # the first period: no command, valves centred
     last_fusion_ns = last_control_ns = None
     sent_1 = sent_2 = 0.0  # the allocator's last commands: held over [t_k-1, t_k]
     failed = [False, False]
@@ -274,7 +277,8 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
         result = update(sample.measured_rho_1, sample.measured_rho_2, geometry,
                         sample.measured_rho_1_dot, sample.measured_rho_2_dot, fusion_dt)
         gamma_m = result.gamma
-        if gamma_m is None:  # no joint/state: the plant's watchdog centres the valves
+        centred = gamma_m is None
+        if centred:  # no joint/state: the plant's watchdog centres the valves
             run.fusion_errors += 1
             gamma_dot_m = None
             torque, torque_saturated = 0.0, False
@@ -323,7 +327,7 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
             break
         if k < count:
             # hydraulic_plant: hold the answer to sample k over [t_k, t_k+1]
-            sample = advance(force_1, force_2, period)
+            sample = advance(force_1, force_2, period, centred)
     return run
 
 

@@ -9,9 +9,31 @@ Two models reproduce that, both **[estimate]** (physics.md, "Hydraulic actuator 
   proportional force loop and a load-flow (piston-velocity) feedforward (the physical default);
 - ``RateLimitedForceLoop``: a first-order lag, a force-rate limit and a clamp (cheaper).
 
-Both share ``step(force_command, piston_velocity, dt) -> force``, ``reset()`` and ``force``.
+Both share ``step(force_command, piston_velocity, dt) -> force``, ``reset()`` and ``force``,
+and ``hold(piston_velocity, dt) -> force``: the valves centred, the safe state of a
+valve-controlled actuator (see "Valves centred" below).
 Sign convention: a positive force extends the actuator and a positive piston velocity is
 rho_dot_i, so that the joint torque is tau = J^T f (eq. 6).
+
+Valves centred (the safe state) **[estimate]**, from the same Merritt equations with the spool
+at null: no valve flow (Q_L = 0), so (V_t / (4 beta_e)) P_L' = -C_tp P_L - A x_p'.  In force
+terms F' = -k x_p' - F / tau_L with
+
+- k = 4 beta_e A^2 / V_t = 3.2e5 N/m, the stiffness of the trapped oil column;
+- tau_L = V_t / (4 beta_e C_tp) = 1.25 s, the time in which leakage relaxes a held force;
+- creep speed under a held force F: x_p' = -C_tp F / A^2 = 2.5e-6 m/s per N (1 / c with
+  c = A^2 / C_tp = 4e5 N s/m).
+
+This is a spring k in series with a damper c (a Maxwell element): the piston is locked on its
+oil column against fast motion and creeps under a sustained load, at 2.5 um/s per newton.  Zero
+force is the opposite: a force loop holding 0 N lets the piston move freely.  With the default
+geometry (|j_i| = 0.0406 m at gamma = 45 deg) the two held actuators give the joint a stiffness
+k (j_1^2 + j_2^2) = 1057 N m/rad (about 6 Hz with I = 0.71 kg m^2) and a creep of
+1 / (c (j_1^2 + j_2^2)) = 0.76 mrad/s per N m of sustained load torque; the leakage is the only
+damping of the held joint apart from its friction.  A joint caught moving at gamma' swings on
+past the hold point by about gamma' sqrt(I / k_joint) (10 mrad at 0.4 rad/s), then springs
+back: it comes to rest I gamma' / (c (j_1^2 + j_2^2)) (0.2 mrad) from where the hold began,
+the leakage flow that stopping it took.
 
 ``measure_bandwidth`` finds the -3 dB frequency of a loop with the piston blocked; it is a
 design and test helper, not a per-sample path.
@@ -88,6 +110,12 @@ class ValveChamberForceLoop:
     Force saturation at +/- force_limit (default 510 N): the command is clamped, and an ideal
     relief valve clamps |P_L| <= min(P_s, force_limit / A), so |F| never exceeds the limit.
 
+    ``hold`` centres the valve: the spool is driven to null (the same 250 Hz lag towards
+    u = 0, the force loop off), so the valve passes no flow and the piston is held by the oil
+    column (stiffness ``hold_stiffness`` = 4 beta_e A^2 / V_t), creeping by the leakage at
+    C_tp F / A^2 (``hold_creep_rate``).  The relief-valve clamp still bounds |P_L|.  The next
+    ``step`` resumes force control from that state.
+
     Integration: Heun's method (explicit RK2) on (x_v, P_L), with the command and the piston
     velocity held over the call and internal substeps of at most ``max_substep``
     (default 5e-5 s, i.e. 12.7 substeps per spool time constant; the closed loop's poles near
@@ -123,11 +151,22 @@ class ValveChamberForceLoop:
         self._pressure_limit = min(self.supply_pressure, self.force_limit / self.piston_area)
         self._spool = 0.0
         self._pressure = 0.0
+        self.valves_centred = False
 
     @property
     def force(self):
         """Return the piston force F = A P_L (N)."""
         return self.piston_area * self._pressure
+
+    @property
+    def hold_stiffness(self):
+        """Return 4 beta_e A^2 / V_t (N/m): the piston's stiffness with the valves centred."""
+        return self._capacitance_gain * self.piston_area * self.piston_area
+
+    @property
+    def hold_creep_rate(self):
+        """Return C_tp / A^2 (m/s per N): the piston's creep speed per held newton."""
+        return self.leakage / (self.piston_area * self.piston_area)
 
     @property
     def spool_position(self):
@@ -151,9 +190,10 @@ class ValveChamberForceLoop:
         return self._capacitance_gain * self.piston_area * self.max_flow * math.sqrt(ratio)
 
     def reset(self):
-        """Return to rest: spool centred, zero load pressure."""
+        """Return to rest: spool centred, zero load pressure, force control."""
         self._spool = 0.0
         self._pressure = 0.0
+        self.valves_centred = False
 
     def step(self, force_command, piston_velocity, dt):
         """
@@ -163,25 +203,44 @@ class ValveChamberForceLoop:
         """
         force_command, piston_velocity, dt = _check_step_inputs(
             force_command, piston_velocity, dt)
+        self.valves_centred = False
         if dt == 0.0:
             return self.force
         limit = self.force_limit
         command = limit if force_command > limit else max(force_command, -limit)
+        return self._advance(command, piston_velocity, dt, False)
+
+    def hold(self, piston_velocity, dt):
+        """
+        Advance by dt s with the valves centred and the piston velocity x_p' (m/s) held.
+
+        The spool goes to null (no flow): the force is the oil column's answer to the piston's
+        motion, F' = -k x_p' - F / tau_L (module docstring).  Returns the force (N).
+        """
+        _, piston_velocity, dt = _check_step_inputs(0.0, piston_velocity, dt)
+        self.valves_centred = True
+        if dt == 0.0:
+            return self.force
+        return self._advance(0.0, piston_velocity, dt, True)
+
+    def _advance(self, command, piston_velocity, dt, centred):
         count = max(int(math.ceil(dt / self.max_substep - 1e-9)), 1)
         h = dt / count
         for _ in range(count):
-            self._heun(command, piston_velocity, h)
+            self._heun(command, piston_velocity, h, centred)
         return self.piston_area * self._pressure
 
-    def _rates(self, spool, pressure, command, displacement_flow):
+    def _rates(self, spool, pressure, command, displacement_flow, centred=False):
         """Return (x_v', P_L') for the given state (the model's right-hand side)."""
-        area = self.piston_area
-        u = self.force_gain * (command - area * pressure) + (
-            self._flow_feedforward * displacement_flow)
-        if u > 1.0:
-            u = 1.0
-        elif u < -1.0:
-            u = -1.0
+        if centred:  # valves centred: the spool is driven to null, the force loop is off
+            u = 0.0
+        else:
+            u = self.force_gain * (command - self.piston_area * pressure) + (
+                self._flow_feedforward * displacement_flow)
+            if u > 1.0:
+                u = 1.0
+            elif u < -1.0:
+                u = -1.0
         supply = self.supply_pressure
         if spool >= 0.0:
             arg = (supply - pressure) / supply
@@ -193,12 +252,13 @@ class ValveChamberForceLoop:
             flow - self.leakage * pressure - displacement_flow)
         return spool_rate, pressure_rate
 
-    def _heun(self, command, piston_velocity, h):
+    def _heun(self, command, piston_velocity, h, centred=False):
         """Take one Heun (RK2) substep of length h, then apply the relief-valve clamp."""
         displacement_flow = self.piston_area * piston_velocity
         spool, pressure = self._spool, self._pressure
-        ds1, dp1 = self._rates(spool, pressure, command, displacement_flow)
-        ds2, dp2 = self._rates(spool + h * ds1, pressure + h * dp1, command, displacement_flow)
+        ds1, dp1 = self._rates(spool, pressure, command, displacement_flow, centred)
+        ds2, dp2 = self._rates(spool + h * ds1, pressure + h * dp1, command, displacement_flow,
+                               centred)
         spool += 0.5 * h * (ds1 + ds2)
         pressure += 0.5 * h * (dp1 + dp2)
         limit = self._pressure_limit
@@ -218,22 +278,39 @@ class RateLimitedForceLoop:
     exponential discretisation per substep), then through a force-rate limit R (default
     9.3e4 N/s) and finally clamped at +/- force_limit (default 510 N).  Bandwidth with the
     piston blocked (physics.md): 100 Hz up to about 200 N, then about 1.73 R / F_0 rad/s,
-    i.e. 80 Hz at 300 N and 50 Hz at 510 N.  The piston velocity is validated but does not
-    enter: this model is an ideal force source with limited bandwidth and slew rate.
+    i.e. 80 Hz at 300 N and 50 Hz at 510 N.  In ``step`` the piston velocity is validated but
+    does not enter: this model is an ideal force source with limited bandwidth and slew rate.
+
+    ``hold`` (valves centred) gives the stiff, leaky hold of the physical model at null: a
+    spring of stiffness ``hold_stiffness`` k (default 3.2e5 N/m = 4 beta_e A^2 / V_t with the
+    valve-chamber defaults) on the piston position about the position where the hold began,
+    whose anchor creeps under the held force at ``hold_creep_rate`` (default 2.5e-6 m/s per N =
+    C_tp / A^2), i.e. F' = -k x_p' - k c_r F: the same equation as ``ValveChamberForceLoop``
+    at null, integrated exactly over each substep.  The force is continuous at the start of
+    the hold (the oil column is trapped at the force it had), so "about the position where the
+    hold began" is up to the offset F_0 / k.  The creep is a damper in series with the spring,
+    not in parallel: that is what the Merritt equations give at null, and a parallel damper
+    would be damping the physical model does not have.  The force is clamped at +/-
+    force_limit (the relief valve).  The next ``step`` resumes force control from the held
+    force (the lag starts there, no jump).
     """
 
     def __init__(self, bandwidth_hz=100.0, rate_limit=9.3e4, force_limit=510.0,
-                 max_substep=1.0e-4):
-        """Validate the parameters (Hz, N/s, N, s) and start at zero force."""
+                 max_substep=1.0e-4, hold_stiffness=3.2e5, hold_creep_rate=2.5e-6):
+        """Validate the parameters (Hz, N/s, N, s, N/m, m/(s N)) and start at zero force."""
         self.bandwidth_hz = positive_number('bandwidth_hz', bandwidth_hz, HydraulicsError)
         self.rate_limit = positive_number('rate_limit', rate_limit, HydraulicsError)
         self.force_limit = positive_number('force_limit', force_limit, HydraulicsError)
         self.max_substep = positive_number('max_substep', max_substep, HydraulicsError)
+        self.hold_stiffness = positive_number('hold_stiffness', hold_stiffness, HydraulicsError)
+        self.hold_creep_rate = at_least('hold_creep_rate', hold_creep_rate, 0.0,
+                                        HydraulicsError, ' m/(s N)')
         self.time_constant = 1.0 / (2.0 * math.pi * self.bandwidth_hz)
         self._lagged = 0.0
         self._force = 0.0
         self._alpha_h = -1.0
         self._alpha = 0.0
+        self.valves_centred = False
 
     @property
     def force(self):
@@ -241,9 +318,10 @@ class RateLimitedForceLoop:
         return self._force
 
     def reset(self):
-        """Return to zero force."""
+        """Return to zero force, force control."""
         self._lagged = 0.0
         self._force = 0.0
+        self.valves_centred = False
 
     def step(self, force_command, piston_velocity, dt):
         """
@@ -253,6 +331,9 @@ class RateLimitedForceLoop:
         """
         force_command, piston_velocity, dt = _check_step_inputs(
             force_command, piston_velocity, dt)
+        if self.valves_centred:  # resume force control from the held force
+            self.valves_centred = False
+            self._lagged = self._force
         if dt == 0.0:
             return self._force
         limit = self.force_limit
@@ -278,6 +359,30 @@ class RateLimitedForceLoop:
             elif force < -limit:
                 force = -limit
         self._lagged, self._force = lagged, force
+        return force
+
+    def hold(self, piston_velocity, dt):
+        """
+        Advance by dt s with the valves centred and the piston velocity x_p' (m/s) held.
+
+        F' = -k x_p' - k c_r F (class docstring), exact over the call.  Returns the force (N).
+        """
+        _, piston_velocity, dt = _check_step_inputs(0.0, piston_velocity, dt)
+        self.valves_centred = True
+        if dt == 0.0:
+            return self._force
+        stiffness = self.hold_stiffness
+        relax = stiffness * self.hold_creep_rate  # 1 / tau_L
+        force = self._force
+        if relax > 0.0:
+            decay = math.exp(-relax * dt)
+            force = force * decay - piston_velocity / self.hold_creep_rate * (1.0 - decay)
+        else:
+            force -= stiffness * piston_velocity * dt
+        limit = self.force_limit
+        force = limit if force > limit else max(force, -limit)
+        self._force = force
+        self._lagged = force
         return force
 
 

@@ -182,6 +182,14 @@ class JointPlant:
     2e4 N m/rad, 240 N m s/rad, about critical for 0.71 kg m^2) whose torque never pulls the
     joint into the stop.  At the attainable 41 N m it yields about 2 mrad.
 
+    Valves centred (the safe state, ``advance(..., valves_centred=True)``): both force loops
+    ``hold`` (hydraulics, "Valves centred"): the pistons are locked on their oil columns,
+    stiffness k = 4 beta_e A^2 / V_t each, so the joint is held with a stiffness
+    k (j_1^2 + j_2^2) (1057 N m/rad at 45 deg with the defaults) and creeps only by leakage
+    under a sustained load.  The commands are ignored meanwhile; ``hold_angle`` and
+    ``hold_time`` say where and when the hold began.  Zero force, by contrast, is an ordinary
+    command: it leaves the joint free.
+
     Integration: semi-implicit (symplectic) Euler in substeps of at most ``max_substep``
     (default 1e-4 s) inside each ``advance`` period; in each substep the force loops advance
     first with rho_dot_i = j_i gamma_dot, then gamma_dot and then gamma are updated with the
@@ -205,8 +213,9 @@ class JointPlant:
         """
         Validate every parameter (SI units, angles in rad) and reset to initial_angle.
 
-        ``force_loop_factory`` (a callable returning an object with ``step``, ``reset`` and
-        ``force``) replaces ``force_model`` and ``force_loop_options`` when given.
+        ``force_loop_factory`` (a callable returning an object with ``step``, ``hold``,
+        ``reset`` and ``force``, as in hydraulics) replaces ``force_model`` and
+        ``force_loop_options`` when given.
         """
         if geometry is None:
             geometry = Geometry()
@@ -262,9 +271,9 @@ class JointPlant:
         self.force_model = force_model
         self.force_loops = (force_loop_factory(), force_loop_factory())
         for loop in self.force_loops:
-            if not all(hasattr(loop, name) for name in ('step', 'reset', 'force')):
+            if not all(hasattr(loop, name) for name in ('step', 'hold', 'reset', 'force')):
                 raise PlantError('force_loop_factory must return objects with step(), '
-                                 f'reset() and force, got {loop!r}')
+                                 f'hold(), reset() and force, got {loop!r}')
         self.set_disturbance(Disturbance() if disturbance is None else disturbance)
         self._seed = _check_seed(seed)
         self._noise_std = (self.length_noise_std, self.length_noise_std,
@@ -293,6 +302,33 @@ class JointPlant:
     def gamma_dot(self):
         """Return the true joint velocity (rad/s)."""
         return self._gamma_dot
+
+    @property
+    def valves_centred(self):
+        """Return True while the plant holds (the last advance() had the valves centred)."""
+        return self._hold_angle is not None
+
+    @property
+    def hold_angle(self):
+        """Return the joint angle (rad) at which the present hold began, or None."""
+        return self._hold_angle
+
+    @property
+    def hold_time(self):
+        """Return the simulated time (s) at which the present hold began, or None."""
+        return self._hold_time
+
+    def hold_stiffness(self, gamma=None):
+        """
+        Return the held joint's stiffness sum k_i j_i^2 (N m/rad) at gamma (default: now).
+
+        k_i is each loop's ``hold_stiffness`` (4 beta_e A^2 / V_t); None for loops without it.
+        """
+        stiffness = [getattr(loop, 'hold_stiffness', None) for loop in self.force_loops]
+        if None in stiffness:
+            return None
+        j_1, j_2 = self.geometry.jacobian(self._gamma if gamma is None else gamma)
+        return stiffness[0] * j_1 * j_1 + stiffness[1] * j_2 * j_2
 
     @property
     def last_sample(self):
@@ -375,6 +411,7 @@ class JointPlant:
         self._time = 0.0
         self._gamma = gamma
         self._gamma_dot = gamma_dot
+        self._hold_angle = self._hold_time = None
         self._forces = [float(self.force_loops[0].force), float(self.force_loops[1].force)]
         self._frozen_force = [0.0, 0.0]
         self._actuator_faults = [ActuatorFault(), ActuatorFault()]
@@ -389,17 +426,22 @@ class JointPlant:
     # ----------------------------------------------------------------------------------------
     # Simulation
 
-    def advance(self, force_command_1, force_command_2, period):
+    def advance(self, force_command_1, force_command_2, period, valves_centred=False):
         """
         Hold the force commands (N) for period s (> 0) and return the PlantSample at its end.
 
-        The period is split into ceil(period / max_substep) equal substeps.
+        The period is split into ceil(period / max_substep) equal substeps.  With
+        ``valves_centred`` the commands are ignored and both force loops hold (class
+        docstring); a hold begun in an earlier call goes on, one begun now starts at the
+        present angle.
         """
         command_1 = finite_number('force_command_1', force_command_1, PlantError)
         command_2 = finite_number('force_command_2', force_command_2, PlantError)
         period = positive_number('period', period, PlantError)
         count = max(int(math.ceil(period / self.max_substep - 1e-9)), 1)
         h = period / count
+        if valves_centred is not True and valves_centred is not False:
+            raise PlantError(f'valves_centred must be True or False, got {valves_centred!r}')
 
         fault_1, fault_2 = self._actuator_faults
         active_1 = fault_1.mode in ('none', 'fraction')
@@ -413,8 +455,14 @@ class JointPlant:
             force_1 = self._forces[0]
         if active_2:
             force_2 = self._forces[1]
-        step_1 = self.force_loops[0].step
-        step_2 = self.force_loops[1].step
+        if valves_centred:
+            step_1, step_2 = (self._hold_step(loop) for loop in self.force_loops)
+            if self._hold_angle is None:
+                self._hold_angle, self._hold_time = self._gamma, self._time
+        else:
+            step_1 = self.force_loops[0].step
+            step_2 = self.force_loops[1].step
+            self._hold_angle = self._hold_time = None
 
         geometry = self.geometry
         psi, r = geometry.psi, geometry.r
@@ -474,6 +522,12 @@ class JointPlant:
                 f'{name} must lie within the end stops [{lower:.4g}, {upper:.4g}] rad, '
                 f'got {angle!r}')
         return angle
+
+    @staticmethod
+    def _hold_step(loop):
+        """Return step(command, piston_velocity, h) of a loop holding: the command is ignored."""
+        hold = loop.hold
+        return lambda _command, piston_velocity, h: hold(piston_velocity, h)
 
     @staticmethod
     def _sensor_index(sensor):

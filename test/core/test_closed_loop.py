@@ -206,6 +206,9 @@ class DeadForceLoop:
     def step(self, force_command, piston_velocity, dt):
         return 0.0
 
+    def hold(self, piston_velocity, dt):
+        return 0.0  # no pressure: centred valves hold nothing either
+
     def reset(self):
         pass
 

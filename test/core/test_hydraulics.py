@@ -388,3 +388,113 @@ def test_bandwidth_helper_validates_and_reports_missing_crossings():
         measure_gain(RateLimitedForceLoop, 20.0, 50.0, measure_periods=0)
     with pytest.raises(HydraulicsError, match='amplitude must be > 0'):
         measure_gain(RateLimitedForceLoop, 0.0, 50.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Valves centred: the piston held by its oil column (stiffness 4 beta_e A^2 / V_t), leaky
+
+HOLD_STIFFNESS = 4.0 * 2.0e8 * 2.0e-4 ** 2 / 1.0e-4  # 3.2e5 N/m (physics.md values)
+HOLD_CREEP = 1.0e-13 / 2.0e-4 ** 2  # C_tp / A^2 = 2.5e-6 m/s per N
+LEAK_TIME = 1.0 / (HOLD_STIFFNESS * HOLD_CREEP)  # V_t / (4 beta_e C_tp) = 1.25 s
+
+
+def _held(model, force=0.0, **options):
+    """Return a loop of model that holds force (N): commanded there, then the valves centred."""
+    loop = make_force_loop(model, **options)
+    for _ in range(300):
+        loop.step(force, 0.0, 1e-3)
+    loop.hold(0.0, 1e-3)
+    return loop
+
+
+def test_hold_constants_are_the_oil_column_and_the_leakage():
+    loop = ValveChamberForceLoop()
+    assert loop.hold_stiffness == pytest.approx(HOLD_STIFFNESS, rel=1e-12)
+    assert loop.hold_creep_rate == pytest.approx(HOLD_CREEP, rel=1e-12)
+    lag = RateLimitedForceLoop()  # its defaults are the valve model's, by construction
+    assert lag.hold_stiffness == pytest.approx(HOLD_STIFFNESS, rel=1e-12)
+    assert lag.hold_creep_rate == pytest.approx(HOLD_CREEP, rel=1e-12)
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_pushing_a_held_piston_meets_the_oil_column_stiffness(model):
+    # 1 mm in 10 ms: fast against the 1.25 s leakage time, so the force is -k dx (+ 0.4 %).
+    loop = _held(model)
+    for _ in range(10):
+        loop.hold(0.1, 1e-3)
+    expected = -HOLD_STIFFNESS * 1e-3 * LEAK_TIME * (1.0 - math.exp(-0.01 / LEAK_TIME)) / 0.01
+    assert loop.force == pytest.approx(expected, rel=0.01)
+    assert loop.force == pytest.approx(-320.0, rel=0.01)
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_a_held_force_leaks_away_with_the_leakage_time_constant(model):
+    loop = _held(model, 200.0)
+    start = loop.force
+    assert abs(start) > 190.0
+    for _ in range(1000):  # 1 s, piston still
+        loop.hold(0.0, 1e-3)
+    assert loop.force == pytest.approx(start * math.exp(-1.0 / LEAK_TIME), rel=0.01)
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_a_piston_creeping_under_a_held_load_moves_at_the_leakage_flow(model):
+    # The steady held force at a constant creep speed v is F = -v / (C_tp / A^2): the leakage
+    # C_tp P_L passes exactly the flow A v the piston displaces.
+    velocity = 2.5e-4  # m/s: the creep of a 100 N held load
+    loop = _held(model)
+    for _ in range(10000):  # 8 leakage time constants
+        loop.hold(velocity, 1e-3)
+    assert loop.force == pytest.approx(-velocity / HOLD_CREEP, rel=1e-3)
+    assert loop.force == pytest.approx(-100.0, rel=1e-3)
+
+
+def test_centred_valve_spool_goes_to_null_and_passes_no_flow():
+    loop = _held('valve_chamber', 300.0)
+    assert loop.valves_centred
+    for _ in range(20):
+        loop.hold(0.0, 1e-3)
+    assert abs(loop.spool_position) < 1e-6
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_force_control_resumes_from_the_held_force_without_a_jump(model):
+    loop = _held(model, 150.0)
+    held = loop.force
+    force = loop.step(150.0, 0.0, 1e-4)
+    assert not loop.valves_centred
+    assert abs(force - held) < 5.0
+    for _ in range(300):
+        force = loop.step(-50.0, 0.0, 1e-3)
+    assert force == pytest.approx(-50.0, abs=1.0)
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_a_held_force_never_exceeds_the_relief_limit(model):
+    loop = _held(model)
+    for _ in range(100):  # 10 mm: 3200 N of oil-column force without the relief valve
+        loop.hold(0.1, 1e-3)
+    assert abs(loop.force) <= 510.0 + 1e-9
+
+
+def test_zero_force_is_not_a_hold_the_piston_moves_freely():
+    # The opposite of centred valves: a force loop holding 0 N barely resists the motion.
+    free = ValveChamberForceLoop()
+    held = ValveChamberForceLoop()
+    for _ in range(10):
+        free.step(0.0, 0.1, 1e-3)
+        held.hold(0.1, 1e-3)
+    assert abs(free.force) < 0.05 * abs(held.force)
+
+
+def test_rate_limited_hold_parameters_are_validated():
+    with pytest.raises(HydraulicsError, match='hold_stiffness must be > 0'):
+        RateLimitedForceLoop(hold_stiffness=0.0)
+    with pytest.raises(HydraulicsError, match='hold_creep_rate must be >= 0'):
+        RateLimitedForceLoop(hold_creep_rate=-1.0)
+    lag = RateLimitedForceLoop(hold_creep_rate=0.0)  # no leakage: a pure spring
+    for _ in range(10):
+        lag.hold(0.1, 1e-3)
+    assert lag.force == pytest.approx(-320.0, rel=1e-12)
+    with pytest.raises(HydraulicsError, match='piston_velocity must be finite'):
+        lag.hold(math.nan, 1e-3)

@@ -31,6 +31,9 @@ class IdealForce:
         self.force = force_command
         return self.force
 
+    def hold(self, piston_velocity, dt):
+        return self.force  # no oil column to model: the force stays as it was
+
 
 def _run(plant, seconds, command_1=0.0, command_2=0.0):
     return [plant.advance(command_1, command_2, PERIOD) for _ in range(round(seconds / PERIOD))]
@@ -419,6 +422,117 @@ def test_reset_clears_faults_and_returns_the_initial_sample():
 
 
 # --------------------------------------------------------------------------------------------
+# Valves centred: the safe state holds the joint (issue 16)
+
+HOLD_STIFFNESS = 4.0 * 2.0e8 * 2.0e-4 ** 2 / 1.0e-4  # N/m per actuator: 4 beta_e A^2 / V_t
+HOLD_DAMPING = 2.0e-4 ** 2 / 1.0e-13  # N s/m per actuator: A^2 / C_tp, the leakage in series
+
+
+def _arm(gamma):
+    j_1, j_2 = Geometry().jacobian(gamma)
+    return j_1 * j_1 + j_2 * j_2
+
+
+def _coasting(model, speed=0.4, **options):
+    """Return a plant moving at about speed rad/s at 45 deg under zero force (no noise)."""
+    plant = JointPlant(force_model=model, initial_angle=math.pi / 4 - 0.02, **QUIET, **options)
+    plant.reset(initial_velocity=speed)
+    _run(plant, 0.05)
+    return plant
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_centred_valves_stop_a_joint_moving_at_0_4_rad_s_near_where_the_hold_began(model):
+    plant = _coasting(model)
+    speed, start = plant.gamma_dot, plant.gamma
+    assert speed == pytest.approx(0.4, abs=0.03)
+    samples = [plant.advance(0.0, 0.0, PERIOD, valves_centred=True)
+               for _ in range(round(5.0 / PERIOD))]
+    assert plant.valves_centred and plant.hold_angle == start and plant.hold_time > 0.0
+    offsets = [s.gamma - start for s in samples]
+    # The oil columns form a spring k_j = k (j_1^2 + j_2^2) (1057 N m/rad at 45 deg): the joint
+    # swings on by speed sqrt(I / k_j) = 10 mrad, then springs back and comes to rest where the
+    # leakage flow that stopping it took leaves it: I speed / (c (j_1^2 + j_2^2)) = 0.2 mrad.
+    k_joint = HOLD_STIFFNESS * _arm(start)
+    overshoot = speed * math.sqrt(0.71 / k_joint)
+    assert max(offsets) == pytest.approx(overshoot, rel=0.1)
+    assert overshoot < 11e-3
+    rest = 0.71 * speed / (HOLD_DAMPING * _arm(start))
+    assert abs(offsets[-1]) < rest + 0.5e-3  # plus the swing's last 0.2 mrad (friction, decay)
+    creep = (offsets[-1] - offsets[-round(1.0 / PERIOD)]) / 1.0  # rad/s over the last second
+    print(f'\n{model}: {speed:.3f} rad/s, held: swung on {1e3 * max(offsets):.2f} mrad, rest '
+          f'{1e3 * offsets[-1]:.3f} mrad from the hold point after 5 s, creep '
+          f'{1e6 * creep:.3f} urad/s')
+    assert abs(creep) < 1e-6  # rad/s (0.001 mrad/s): with no load nothing makes it creep
+    # Zero force, by contrast, lets it run on: friction alone stops it after 0.2 rad or more.
+    free = _coasting(model)
+    _run(free, 1.0)
+    assert free.gamma - start > 0.2
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_a_torque_step_on_the_held_joint_deflects_it_torque_over_stiffness(model):
+    # Leakage off, so that the oil columns are pure springs; damping from viscous friction
+    # (critical: 2 sqrt(k_j I) = 55 N m s/rad) lets it settle within 0.3 s.
+    options = ({'force_loop_options': {'leakage': 0.0}} if model == 'valve_chamber'
+               else {'force_loop_options': {'hold_creep_rate': 0.0}})
+    torque = 5.0
+    plant = JointPlant(force_model=model, initial_angle=math.pi / 4, viscous_friction=55.0,
+                       coulomb_friction=0.0, **QUIET, **options)
+    plant.advance(0.0, 0.0, PERIOD, valves_centred=True)
+    start = plant.gamma
+    plant.set_disturbance(Disturbance('constant', torque))
+    for _ in range(round(1.0 / PERIOD)):
+        plant.advance(0.0, 0.0, PERIOD, valves_centred=True)
+    k_joint = plant.hold_stiffness(start)
+    assert k_joint == pytest.approx(HOLD_STIFFNESS * _arm(start), rel=1e-12)
+    # At 5 mrad of deflection the arms change by 0.1 %: k_j is taken at the start.
+    assert plant.gamma - start == pytest.approx(torque / k_joint, rel=0.01)
+    assert abs(plant.gamma_dot) < 1e-6
+
+
+@pytest.mark.parametrize('model', FORCE_MODELS)
+def test_a_held_joint_creeps_under_a_sustained_load_at_the_leakage_rate(model):
+    # Under a constant load torque w the leakage lets the joint creep at
+    # w / (c (j_1^2 + j_2^2)), c = A^2 / C_tp: 0.76 mrad/s per N m at 45 deg.
+    torque = 2.0
+    plant = JointPlant(force_model=model, initial_angle=math.pi / 4, **FRICTIONLESS, **QUIET)
+    plant.set_disturbance(Disturbance('constant', torque))
+    samples = [plant.advance(0.0, 0.0, PERIOD, valves_centred=True)
+               for _ in range(round(8.0 / PERIOD))]
+    expected = torque / (HOLD_DAMPING * _arm(samples[-1].gamma))
+    last = samples[-round(2.0 / PERIOD):]  # a fit over the last 2 s: the swing has died down
+    creep = np.polyfit([s.time for s in last], [s.gamma for s in last], 1)[0]
+    print(f'\n{model}: creep under {torque} N m: {1e3 * creep:.3f} mrad/s '
+          f'(closed form {1e3 * expected:.3f})')
+    assert creep == pytest.approx(expected, rel=0.02)
+    assert 1e3 * creep / torque == pytest.approx(0.76, abs=0.01)
+
+
+def test_a_plain_zero_force_command_is_not_a_hold():
+    plant = _coasting('valve_chamber')
+    plant.advance(0.0, 0.0, PERIOD, valves_centred=True)
+    assert plant.valves_centred
+    plant.advance(0.0, 0.0, PERIOD)
+    assert not plant.valves_centred and plant.hold_angle is None and plant.hold_time is None
+    with pytest.raises(PlantError, match='valves_centred must be True or False'):
+        plant.advance(0.0, 0.0, PERIOD, valves_centred=1)
+
+
+def test_a_hold_goes_on_across_calls_and_a_new_one_starts_where_the_joint_is():
+    plant = _coasting('rate_limited')
+    first = plant.gamma
+    plant.advance(0.0, 0.0, PERIOD, valves_centred=True)
+    plant.advance(0.0, 0.0, PERIOD, valves_centred=True)
+    assert plant.hold_angle == first
+    _run(plant, 0.1, 20.0, -20.0)
+    plant.advance(0.0, 0.0, PERIOD, valves_centred=True)
+    assert plant.hold_angle != first
+    plant.reset()
+    assert not plant.valves_centred
+
+
+# --------------------------------------------------------------------------------------------
 # Validation
 
 
@@ -435,6 +549,7 @@ def test_reset_clears_faults_and_returns_the_initial_sample():
     ({'initial_angle': 2.0}, 'initial_angle must lie within the end stops'),
     ({'force_model': 'servo'}, r"force_model must be one of \('valve_chamber', 'rate_limited'\)"),
     ({'force_loop_factory': 3}, 'force_loop_factory must be callable'),
+    ({'force_loop_factory': object}, r'must return objects with step\(\), hold\(\)'),
     ({'max_substep': 5e-3}, 'max_substep must be <= 0.001 s'),
     ({'max_substep': 0.0}, 'max_substep must be > 0'),
     ({'geometry': (1.0, 0.05, 0.2)}, 'geometry must be a Geometry'),
