@@ -19,9 +19,12 @@ JOINT_NAME = 'joint'
 _ACTUATOR_NAMES = list(ACTUATOR_NAMES)  # lists: msg.name is a list and compares with lists
 _JOINT_NAMES = [JOINT_NAME]
 _IN_ORDER = {1: [0], 2: [0, 1]}
-# header.frame_id of a watchdog's safe output (zero torque or zero force): stamped with the
-# moment it was issued, it answers no sample, and consumers can tell it from a real command.
+# header.frame_id of a watchdog's safe output: stamped with the moment it was issued, it
+# answers no sample, and consumers can tell it from a real command.  On the allocator's
+# actuators/force_command it means valves centred (the plant holds the joint), never 0 N.
 SAFE_OUTPUT = 'safe_output'
+# header.frame_id of joint/true_state while the plant holds with its valves centred.
+VALVES_CENTRED = 'valves_centred'
 
 
 def _order(msg, names):
@@ -72,7 +75,8 @@ def _finite(values, what):
     return out
 
 
-def _joint_state(msg, stamp_ns, names, position=(), velocity=(), effort=(), safe=False):
+def _joint_state(msg, stamp_ns, names, position=(), velocity=(), effort=(), safe=False,
+                 frame_id=''):
     """
     Fill msg (or a new JointState) with a stamp, the names and the arrays.
 
@@ -86,7 +90,7 @@ def _joint_state(msg, stamp_ns, names, position=(), velocity=(), effort=(), safe
         msg.name = list(names)
     stamp = msg.header.stamp
     stamp.sec, stamp.nanosec = sec, nanosec
-    msg.header.frame_id = SAFE_OUTPUT if safe else ''
+    msg.header.frame_id = SAFE_OUTPUT if safe else frame_id
     msg.position = position
     msg.velocity = velocity
     msg.effort = effort
@@ -138,11 +142,22 @@ def joint_reading_from_msg(msg):
     return JointReading(gamma, gamma_dot, torque)
 
 
-def joint_reading_to_msg(reading, stamp_ns, msg=None):
-    """Build joint/state from a JointReading."""
+def joint_reading_to_msg(reading, stamp_ns, valves_centred=False, msg=None):
+    """
+    Build joint/state (or joint/true_state) from a JointReading.
+
+    ``valves_centred`` (the plant's truth only) marks a sample taken while the plant holds
+    with its valves centred: header.frame_id ``valves_centred`` (``is_valves_centred``).
+    """
     gamma, gamma_dot, torque = _finite(
         (reading.gamma, reading.gamma_dot, reading.torque), ('gamma', 'gamma_dot', 'torque'))
-    return _joint_state(msg, stamp_ns, _JOINT_NAMES, [gamma], [gamma_dot], [torque])
+    return _joint_state(msg, stamp_ns, _JOINT_NAMES, [gamma], [gamma_dot], [torque],
+                        frame_id=VALVES_CENTRED if valves_centred else '')
+
+
+def is_valves_centred(msg):
+    """Return True for a joint/true_state sample taken while the plant held (valves centred)."""
+    return msg.header.frame_id == VALVES_CENTRED
 
 
 def effort_from_msg(msg):
@@ -181,6 +196,11 @@ def force_command_from_msg(msg):
 
 
 def force_command_to_msg(command, stamp_ns, safe=False, msg=None):
-    """Build actuators/force_command from a ForceCommand; safe marks a watchdog output."""
+    """
+    Build actuators/force_command from a ForceCommand; safe marks a watchdog output.
+
+    A safe output means valves centred: the plant holds the joint on its oil columns and
+    ignores the forces.  Zero force unmarked is an ordinary command (it leaves the joint free).
+    """
     force = _finite((command.force_1, command.force_2), ('force_1', 'force_2'))
     return _joint_state(msg, stamp_ns, _ACTUATOR_NAMES, effort=force, safe=safe)

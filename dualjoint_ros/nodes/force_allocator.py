@@ -10,9 +10,13 @@ within the force limit; with ``fault.auto_detect`` the allocator also watches ac
 declares an actuator failed when its measured force misses what its command should give
 (core.actuator_health), latched until the ``~/clear_actuator_faults`` service
 (std_srvs/Trigger) is called.  Near the healthy actuator's dead centre its moment arm cannot
-carry the torque: the allocator says so on /diagnostics (ERROR).  Watchdog: a stale effort
-command (the controller's own watchdog covers joint/state) gives zero forces (ERROR),
-published as a safe output (header.frame_id ``safe_output``) that answers no sample.
+carry the torque: the allocator says so on /diagnostics (ERROR).  Safe state: valves centred.
+A stale effort command (watchdog, ERROR; the controller's own watchdog covers joint/state) or
+a safe output from the controller gives the allocator's safe output (header.frame_id
+``safe_output``, forces 0 and stamped now: it answers no sample), which the plant obeys by
+centring its valves: the pistons lock on their oil columns and the joint holds.  It is not a
+command of zero force (that would leave the joint free); zero force stays an ordinary
+command.
 """
 
 from sensor_msgs.msg import JointState
@@ -88,7 +92,7 @@ class ForceAllocatorNode(DualJointNode):
         self.weak_arm = 0
         self.health = _health(self.params)
         self.sent = (0.0, 0.0)  # the last forces sent: held by the plant until its next sample
-        self.safe = True  # zero forces (watchdog or a safe effort command) until an allocation
+        self.safe = True  # valves centred (watchdog or a safe effort command) until an allocation
         self.measured_stamp_ns = None
         self.publisher = self.create_publisher(JointState, 'actuators/force_command', LOOP_QOS)
         self.subscribe(JointState, 'joint/effort_command', self.on_effort)
@@ -119,7 +123,7 @@ class ForceAllocatorNode(DualJointNode):
         effort = effort_from_msg(msg)
         now = self.now_ns()
         if is_safe_output(msg):  # the controller is in its safe state: so is the allocator
-            self._zero_forces(now)
+            self._centre_valves(now)
             return
         self.command_input.arrived(now)
         if self.safe:  # the commands restart: the force loops take a step from rest
@@ -135,13 +139,16 @@ class ForceAllocatorNode(DualJointNode):
 
         Under use_sim_time a sample stamped before the last one (a lockstep plant restarted,
         a new run) starts the fault monitor afresh: latched faults belong to the old run.
+        Nothing is compared in the safe state: the plant then holds with its valves centred,
+        and the forces are the oil columns' answer to the motion, not a commanded force.
         """
         stamp = stamp_to_ns(msg.header.stamp)
         reading = actuator_reading_from_msg(msg)
         if self.simulated_time_went_back(stamp, self.measured_stamp_ns):
             self.health.clear()
             self.measured_stamp_ns = None
-        if self.measured_stamp_ns is not None and self.params['fault.auto_detect']:
+        if (self.measured_stamp_ns is not None and self.params['fault.auto_detect']
+                and not self.safe):
             self.health.update(self.sent, (reading.force_1, reading.force_2),
                                (stamp - self.measured_stamp_ns) * 1e-9)
         self.measured_stamp_ns = stamp
@@ -187,13 +194,14 @@ class ForceAllocatorNode(DualJointNode):
         return ForceCommand(allocation.f_1, allocation.f_2)
 
     def on_watchdog(self):
-        """Command zero forces while the effort command is stale."""
+        """Send the safe output (valves centred) while the effort command is stale."""
         now = self.now_ns()
         if self.command_input.check(now):
-            self._zero_forces(now)
+            self._centre_valves(now)
 
-    def _zero_forces(self, now_ns):
-        self.sent = (0.0, 0.0)
+    def _centre_valves(self, now_ns):
+        """Publish the safe output: the plant centres its valves and holds (no force sent)."""
+        self.sent = (0.0, 0.0)  # what the fault monitor compares with: no commanded force
         self.safe = True
         if now_ns:  # under use_sim_time and before the first /clock, there is no time to stamp
             self.publish(self.publisher, force_command_to_msg, ForceCommand(0.0, 0.0), now_ns,
@@ -206,7 +214,8 @@ class ForceAllocatorNode(DualJointNode):
         age = self.command_input.age(now_ns)
         values['command_input_age_s'] = 'never' if age is None else age
         if self.command_input.check(now_ns):
-            return 'ERROR', 'zero force: joint/effort_command stale or never received', values
+            return 'ERROR', ('safe output (valves centred): joint/effort_command stale or '
+                             'never received'), values
         failed_list = self.failed_actuators()
         if failed_list:
             values['failed_actuators'] = ', '.join(failed_list)

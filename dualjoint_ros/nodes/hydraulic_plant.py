@@ -10,9 +10,14 @@ answer to the previous sample, after the next one was sent, stays a miss but its
 too (core.metrics.LoopTiming). With ``lockstep`` the plant instead owns simulated time: it
 publishes /clock and takes the next step as soon as the force command answering its latest
 sample arrives, so the loop runs as fast as the machine allows and repeats sample for sample.
-Watchdog: a force command older than ``input_timeout`` is replaced by zero force (valves
-centred), ERROR on /diagnostics, until fresh commands arrive; a safe output from the allocator
-is obeyed but answers no sample.
+Safe state: valves centred, the plant's hold (core.plant, ``valves_centred``): the spools go
+to null, the pistons are locked on their oil columns and the joint stops near where it was,
+creeping only by leakage.  Entered when the force command is a safe output from the allocator
+(header.frame_id ``safe_output``: obeyed, WARN, and it answers no sample) or when the force
+commands go stale (input watchdog: none for ``input_timeout``, ERROR), until an ordinary
+command arrives.  Zero force unmarked is an ordinary command (it leaves the joint free).
+While holding, joint/true_state is marked (header.frame_id ``valves_centred``) and
+/diagnostics says why, where the hold began and how far the joint is from there.
 
 In real-time mode (the default), like hardware, the simulated joint lives in real time and a
 sample is the state at its stamp.  The period after a sample is simulated as soon as the force
@@ -58,6 +63,7 @@ from msg_adapters import (
     force_command_from_msg,
     is_safe_output,
     joint_reading_to_msg,
+    SAFE_OUTPUT,
     stamp_from_ns,
     stamp_to_ns,
 )
@@ -167,6 +173,7 @@ class HydraulicPlantNode(DualJointNode):
         self._apply_faults()
         self.period = 1.0 / self.params['rate_hz']
         self.command = (0.0, 0.0)
+        self.command_safe = False  # the last command was a safe output: valves centred
         self.command_input = self.make_watchdog()
         self.last_tick_ns = None
         self.period_ns = int(round(self.period * 1e9))
@@ -250,6 +257,7 @@ class HydraulicPlantNode(DualJointNode):
         limit = self.params['force_limit']
         self.command = (max(-limit, min(limit, command.force_1)),
                         max(-limit, min(limit, command.force_2)))
+        self.command_safe = safe
         self.command_input.arrived(now)
         if safe or not self.timing.answer(stamp, now):
             return
@@ -282,8 +290,7 @@ class HydraulicPlantNode(DualJointNode):
         elapsed = (time_ns - self.simulated_ns) * 1e-9
         if elapsed <= 0.0:
             return
-        command = (0.0, 0.0) if self.command_input.check(self.now_ns()) else self.command
-        self.plant.advance(command[0], command[1], min(elapsed, MAX_CATCH_UP))
+        self._advance(min(elapsed, MAX_CATCH_UP))
         self.simulated_ns = time_ns
 
     def on_lockstep_check(self):
@@ -306,9 +313,20 @@ class HydraulicPlantNode(DualJointNode):
 
     def step(self, elapsed, stamp_ns):
         """Lockstep: advance the simulation by elapsed s, publish the sample stamped stamp_ns."""
-        command = (0.0, 0.0) if self.command_input.check(self.now_ns()) else self.command
-        self.plant.advance(command[0], command[1], elapsed)
+        self._advance(elapsed)
         self._send_new_sample(stamp_ns)
+
+    def hold_reason(self, now_ns):
+        """Return why the valves are centred at now_ns ('' when the command is obeyed)."""
+        if self.command_input.check(now_ns):
+            return 'stale commands'
+        return 'safe output command' if self.command_safe else ''
+
+    def _advance(self, elapsed):
+        """Simulate elapsed s with the command held, or holding (valves centred) if safe."""
+        command = self.command
+        self.plant.advance(command[0], command[1], elapsed,
+                           bool(self.hold_reason(self.now_ns())))
 
     def _send_new_sample(self, stamp_ns):
         """Publish the simulation's latest sample as the new sample stamped stamp_ns."""
@@ -333,7 +351,7 @@ class HydraulicPlantNode(DualJointNode):
         j_1, j_2 = self.plant.geometry.jacobian(sample.gamma)
         self.publish(self.truth_publisher, joint_reading_to_msg, JointReading(
             sample.gamma, sample.gamma_dot, j_1 * sample.force_1 + j_2 * sample.force_2),
-            stamp_ns)
+            stamp_ns, self.plant.valves_centred)
 
     def diagnostic_report(self, now_ns):
         """Report deadline hit rate, latency and jitter percentiles, and the command age."""
@@ -345,9 +363,19 @@ class HydraulicPlantNode(DualJointNode):
             values['link_dropped_commands'] = self.link_dropped
         age = self.command_input.age(now_ns)
         values['command_age_s'] = 'never' if age is None else age
+        plant = self.plant
+        values['valves_centred'] = plant.valves_centred
+        if plant.valves_centred:
+            values['hold_reason'] = self.hold_reason(now_ns) or 'released since the last step'
+            values['hold_angle_rad'] = plant.hold_angle
+            values['hold_offset_mrad'] = 1e3 * (plant.gamma - plant.hold_angle)
+            values['hold_duration_s'] = plant.time - plant.hold_time
         if self.command_input.check(now_ns):
-            return 'ERROR', 'valves centred (zero force): force command stale or never received', \
-                values
+            return 'ERROR', ('valves centred (joint held): force command stale or never '
+                             'received'), values
+        if self.command_safe:
+            return 'WARN', (f'valves centred (joint held): the force allocator sends its safe '
+                            f'output ({SAFE_OUTPUT})'), values
         faults = [f'{name}={self.params[name]}' for name in self.params
                   if (name.startswith('fault.') and name.endswith('.mode')
                       or name.startswith('link.')) and self.params[name] not in ('none', 0.0)]

@@ -40,6 +40,7 @@ from msg_adapters import (
     force_command_from_msg,
     force_command_to_msg,
     is_safe_output,
+    is_valves_centred,
     JOINT_NAME,
     joint_reading_from_msg,
     joint_reading_to_msg,
@@ -261,10 +262,12 @@ def test_dropout_lengths_pass_through_both_ways(lengths, rest, ns):
 
 
 @fuzz(500)
-@given(values=st.tuples(FINITE, FINITE, FINITE), ns=STAMP_NS)
-def test_joint_reading_round_trip(values, ns):
+@given(values=st.tuples(FINITE, FINITE, FINITE), ns=STAMP_NS, centred=st.booleans())
+def test_joint_reading_round_trip(values, ns, centred):
     reading = JointReading(*values)
-    assert read('joint_state', joint_reading_to_msg(reading, ns)) == (ns, reading)
+    msg = joint_reading_to_msg(reading, ns, centred)
+    assert read('joint_state', msg) == (ns, reading)
+    assert is_valves_centred(msg) is centred and not is_safe_output(msg)
 
 
 @fuzz(400)

@@ -26,6 +26,7 @@ from msg_adapters import (
     force_command_to_msg,
     is_safe_output,
     stamp_to_ns,
+    VALVES_CENTRED,
 )
 
 PERIOD_NS = 1_000_000  # the plant at 1 kHz
@@ -37,11 +38,13 @@ class Recorder:
 
     def __init__(self, publisher):
         self.sent = []
+        self.frames = []  # header.frame_id of each
         publisher.publish = self.record
 
     def record(self, msg):
         self.sent.append((stamp_to_ns(msg.header.stamp), list(msg.position),
                           list(msg.effort), is_safe_output(msg)))
+        self.frames.append(msg.header.frame_id)
 
 
 @pytest.fixture
@@ -109,6 +112,54 @@ def test_plant_builds_the_truth_only_while_something_subscribes(plant, context):
     j_1, j_2 = node.plant.geometry.jacobian(sample.gamma)
     assert truth.sent == [(clock[0], [sample.gamma], [j_1 * sample.force_1 + j_2 * sample.force_2],
                            False)]
+
+
+def test_plant_holds_on_a_safe_output_and_not_on_a_plain_zero_force_command(plant):
+    # Zero force is an ordinary command: the joint coasts on.  The allocator's safe output
+    # means valves centred: the plant holds, exactly as its core does with valves_centred.
+    node, clock = plant
+    truth = Recorder(node.truth_publisher)
+    node.truth_publisher.get_subscription_count = lambda: 1
+    by_hand = _plant(node.params)
+    start = clock[0]
+    for core in (node.plant, by_hand):
+        core.reset(0.7, 0.4)  # moving at 0.4 rad/s
+    node.on_timer()
+    by_hand.advance(0.0, 0.0, PERIOD_NS * 1e-9, valves_centred=True)  # no command yet: held
+    assert node.plant.gamma == by_hand.gamma
+
+    clock[0] = start + 200_000
+    node.on_force_command(force_command_to_msg(ForceCommand(0.0, 0.0), start))
+    by_hand.advance(0.0, 0.0, PERIOD_NS * 1e-9)
+    assert not node.plant.valves_centred and node.plant.gamma == by_hand.gamma
+    clock[0] = start + PERIOD_NS
+    node.on_timer()
+    assert truth.sent[-1][0] == start + PERIOD_NS and truth.frames[-1] == ''
+    level, message, values = node.diagnostic_report(clock[0])
+    assert (level, values['valves_centred']) == ('OK', False)
+
+    clock[0] = start + PERIOD_NS + 200_000  # the allocator goes safe
+    node.on_force_command(force_command_to_msg(ForceCommand(0.0, 0.0), clock[0], True))
+    clock[0] = start + 2 * PERIOD_NS + 10_000  # a safe output answers no sample: the tick
+    node.on_timer()                            # simulates up to itself, holding
+    by_hand.advance(0.0, 0.0, (PERIOD_NS + 10_000) * 1e-9, valves_centred=True)
+    assert node.plant.valves_centred and node.plant.gamma == by_hand.gamma
+    assert node.plant.hold_angle == pytest.approx(by_hand.hold_angle, abs=0.0)
+    assert truth.frames[-1] == VALVES_CENTRED
+    level, message, values = node.diagnostic_report(clock[0])
+    assert level == 'WARN' and message.startswith('valves centred (joint held)')
+    assert values['hold_reason'] == 'safe output command'
+    assert values['hold_angle_rad'] == by_hand.hold_angle
+
+    clock[0] += 10_500_000_000  # no command for longer than input_timeout: stale
+    node.on_timer()
+    level, message, values = node.diagnostic_report(clock[0])
+    assert level == 'ERROR' and message.startswith('valves centred (joint held)')
+    assert values['hold_reason'] == 'stale commands'
+    assert node.plant.hold_angle == by_hand.hold_angle  # the same hold goes on
+    # Caught at 0.4 rad/s: within 11 mrad of the hold point (the oil column's swing,
+    # v sqrt(I / k_j) = 10 mrad), where a plain zero force would have let it run on 0.1 rad.
+    assert abs(node.plant.gamma - node.plant.hold_angle) < 11e-3
 
 
 @pytest.fixture
