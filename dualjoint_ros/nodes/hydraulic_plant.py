@@ -290,7 +290,10 @@ class HydraulicPlantNode(DualJointNode):
         elapsed = (time_ns - self.simulated_ns) * 1e-9
         if elapsed <= 0.0:
             return
-        self._advance(min(elapsed, MAX_CATCH_UP))
+        # Stale or not as of the interval's start: a plant that stood still itself (its
+        # process not scheduled) could not take the commands meanwhile; that is no loss of
+        # commands, so it is not simulated as one (the next interval is, if none arrives).
+        self._advance(min(elapsed, MAX_CATCH_UP), self.simulated_ns)
         self.simulated_ns = time_ns
 
     def on_lockstep_check(self):
@@ -313,7 +316,7 @@ class HydraulicPlantNode(DualJointNode):
 
     def step(self, elapsed, stamp_ns):
         """Lockstep: advance the simulation by elapsed s, publish the sample stamped stamp_ns."""
-        self._advance(elapsed)
+        self._advance(elapsed, self.now_ns())
         self._send_new_sample(stamp_ns)
 
     def hold_reason(self, now_ns):
@@ -322,11 +325,10 @@ class HydraulicPlantNode(DualJointNode):
             return 'stale commands'
         return 'safe output command' if self.command_safe else ''
 
-    def _advance(self, elapsed):
-        """Simulate elapsed s with the command held, or holding (valves centred) if safe."""
+    def _advance(self, elapsed, as_of_ns):
+        """Simulate elapsed s with the command held, or holding if as_of_ns has a reason to."""
         command = self.command
-        self.plant.advance(command[0], command[1], elapsed,
-                           bool(self.hold_reason(self.now_ns())))
+        self.plant.advance(command[0], command[1], elapsed, bool(self.hold_reason(as_of_ns)))
 
     def _send_new_sample(self, stamp_ns):
         """Publish the simulation's latest sample as the new sample stamped stamp_ns."""

@@ -7,7 +7,7 @@ Every stamp on the loop topics is a plant sample time; in real-time mode it is t
 (``time.time_ns()`` in the test is the same clock), so the moment a fault is set in the test
 can be compared with the samples around it.  The analysis helpers work on the recorded
 messages only: tracking error against the recorded reference preview, which fusion mode
-produced each joint/state, when the plant's actuator torque reached zero, which samples the
+produced each joint/state, when the plant began to hold (valves centred), which samples the
 probe missed.  ``TABLE`` collects the suite's summary (written by conftest.py at the end).
 """
 
@@ -30,7 +30,7 @@ import yaml
 
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.sensing import velocity_from_length_rates
-from msg_adapters import reference_from_msg, stamp_to_ns
+from msg_adapters import reference_from_msg, stamp_to_ns, VALVES_CENTRED
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'config' / 'dualjoint.yaml'
@@ -46,7 +46,6 @@ GEOMETRY = Geometry()  # the default geometry of config/dualjoint.yaml
 MIN_MOMENT_ARM = 1e-3  # m/rad, as in the fusion node
 STALL_GAP_NS = 15_000_000  # a loop gap longer than 7 sample periods is a stall of the machine
 STALL_SETTLE_NS = 300_000_000  # about one closed-loop time constant (crossover 15 rad/s) x 4
-SAFE_TORQUE = 0.05  # N m: actuator torque J^T f on joint/true_state with both valves centred
 # The task of every live test: a sine of 0.2 rad at 0.5 Hz about 0.785 rad.
 SINE = {'profile': 'sine', 'offset': 0.785, 'amplitude': 0.2, 'frequency_hz': 0.5}
 LEVELS = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
@@ -563,22 +562,96 @@ def back_within(errors, after_ns, bound, hold_ns=500_000_000):
     return None
 
 
-def zero_torque_from(system, after_ns, end_ns, bound=SAFE_TORQUE):
+def held_from(system, after_ns, end_ns):
     """
-    Return the first stamp >= after_ns from which the true actuator torque stays <= bound.
+    Return the first stamp >= after_ns from which the plant holds (valves centred) to end_ns.
 
-    joint/true_state effort is J^T f of the simulated actuator forces: with both valves
-    centred it decays to zero within a few ms.  None if it never settles before end_ns.
+    joint/true_state samples taken while the plant holds carry header.frame_id
+    ``valves_centred``: the safe state, in which the pistons are locked on their oil columns
+    (not zero force: the held forces are the oil columns' answer to the motion).  None if the
+    plant is not holding at the end of the window.
     """
-    samples = [(stamp(msg), abs(msg.effort[0]))
-               for msg in in_window(system['truth'], after_ns, end_ns)]
     first = None
-    for stamp_ns, torque in samples:
-        if torque > bound:
+    samples = in_window(system['truth'], after_ns, end_ns)
+    for msg in samples:
+        if msg.frame_id != VALVES_CENTRED:
             first = None
         elif first is None:
-            first = stamp_ns
-    return first if samples else None
+            first = msg.stamp
+    return first
+
+
+def released_after(system, after_ns):
+    """Return the first true-state stamp after after_ns with the plant obeying commands again."""
+    return next((msg.stamp for msg in in_window(system['truth'], after_ns)
+                 if msg.frame_id != VALVES_CENTRED), None)
+
+
+def hold_figures(system, fault_ns, hold_ns, end_ns, creep_s=0.5):
+    """
+    Return what the held joint did: a dict of mrad and mrad/s figures (None without a hold).
+
+    'angle': gamma_hold (rad), where the hold began; 'speed': |gamma_dot| there (rad/s);
+    'torque': the actuator torque J^T f trapped in the oil columns there (N m);
+    'swing': the largest |gamma - gamma_hold| over [hold_ns, end_ns] (the oil column's spring
+    lets a moving joint swing on, then back); 'end': gamma - gamma_hold at end_ns; 'from_fault':
+    gamma at end_ns minus gamma at fault_ns (what the joint moved between the fault and the end,
+    the watchdog's time included); 'creep': the drift rate over the last creep_s s (a line
+    fitted to the angle: a creep only once the swing has died down, as a rate it is biased by
+    a swing still ringing).
+    """
+    if hold_ns is None:
+        return None
+    truth = in_window(system['truth'], fault_ns, end_ns)
+    held = [msg for msg in truth if msg.stamp >= hold_ns]
+    if not held:
+        return None
+    start = held[0].position[0]
+    tail = [msg for msg in held if msg.stamp >= end_ns - int(creep_s * 1e9)]
+    if len(tail) > 2:
+        times = [(msg.stamp - tail[0].stamp) * 1e-9 for msg in tail]
+        angles = [msg.position[0] for msg in tail]
+        mean_t, mean_a = sum(times) / len(times), sum(angles) / len(angles)
+        creep = sum((t - mean_t) * (a - mean_a) for t, a in zip(times, angles)) / max(
+            sum((t - mean_t) ** 2 for t in times), 1e-300)
+    else:
+        creep = math.nan
+    return {'angle': start, 'speed': abs(held[0].velocity[0]), 'torque': held[0].effort[0],
+            'swing': 1e3 * max(abs(msg.position[0] - start) for msg in held),
+            'end': 1e3 * (held[-1].position[0] - start),
+            'from_fault': 1e3 * (held[-1].position[0] - truth[0].position[0]),
+            'creep': 1e3 * creep}
+
+
+# The held joint (core.hydraulics, "Valves centred"): each actuator's oil column is a spring
+# 4 beta_e A^2 / V_t (3.2e5 N/m with the plant's defaults), in series with the leakage.
+HOLD_STIFFNESS = 3.2e5  # N/m
+INERTIA = 0.71  # kg m^2: the plant's default (config/dualjoint.yaml)
+
+
+def swing_bound(held):
+    """
+    Return the largest swing (mrad) from the hold point allowed by the oil-column spring.
+
+    A joint held at speed v with a torque tau_0 trapped in the oil columns swings about the
+    spring's rest point tau_0 / k_j by up to v / omega_h: at most v / omega_h + 2 tau_0 / k_j
+    from the hold point (k_j = k (j_1^2 + j_2^2), omega_h = sqrt(k_j / I)); 25 % and 1 mrad
+    more for friction, the spool's travel to null and the angle's effect on the arms.
+    """
+    j_1, j_2 = GEOMETRY.jacobian(held['angle'])
+    k_joint = HOLD_STIFFNESS * (j_1 * j_1 + j_2 * j_2)  # N m/rad
+    natural = math.sqrt(k_joint / INERTIA)  # rad/s
+    return 1e3 * 1.25 * (held['speed'] / natural + 2.0 * abs(held['torque']) / k_joint) + 1.0
+
+
+def hold_note(figures):
+    """Return the fault table's words for what the held joint did."""
+    if figures is None:
+        return 'never held'
+    return (f'held at {figures["end"]:+.1f} mrad from where the hold began (swing '
+            f'{figures["swing"]:.1f} mrad from {figures["speed"]:.2f} rad/s; '
+            f'{figures["from_fault"]:+.1f} mrad from the fault), creep '
+            f'{figures["creep"]:+.2f} mrad/s')
 
 
 def max_torque(system, start_ns, end_ns=None):
@@ -676,8 +749,12 @@ class FaultTable:
     """Rows of the suite's summary: one per injected fault."""
 
     NOTE = ('Safe state: time from the fault (its first visible sample, or the kill or cut) '
-            'until the actuator torque on joint/true_state stays at zero (valves centred); '
-            '"-" where no safe state is expected.  Recovery: time from removing the fault '
+            'until the plant holds with its valves centred (joint/true_state marked '
+            'valves_centred from then on: the pistons locked on their oil columns, not zero '
+            'force), and in the notes what the joint did meanwhile: where it was held against '
+            "where the hold began, its swing, what it moved from the fault on (the watchdog's "
+            'time included) and its creep over the last 0.5 s; "-" where no safe state is '
+            'expected.  Recovery: time from removing the fault '
             '(or restarting) until the loop is back (fusion on both sensors, allocator on '
             'both actuators, or tracking within its normal envelope for 0.5 s).  Data lost: '
             'plant samples the probe missed on a reliable topic plus messages the nodes '

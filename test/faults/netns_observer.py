@@ -7,7 +7,7 @@ actuators/force_command on the domain of its environment and prints one line per
 flushed, to stdout:
 
     D <arrival ns> <level> <name> <message>
-    T <arrival ns> <stamp ns> <torque J^T f (N m)>
+    T <arrival ns> <stamp ns> <1 if the plant holds (valves centred) else 0>
     E <arrival ns> <stamp ns> <1 if a safe output else 0>
     F <arrival ns> <stamp ns> <1 if a safe output else 0>
 
@@ -53,8 +53,9 @@ def main():
                     out.write(f'L {now} {status.name} {value.value}\n')
         out.flush()
 
-    def on_truth(msg):
-        out.write(f'T {time.time_ns()} {_stamp(msg)} {msg.effort[0]!r}\n')
+    def on_truth(msg):  # 1 while the plant holds with its valves centred
+        out.write(f'T {time.time_ns()} {_stamp(msg)} '
+                  f'{int(msg.header.frame_id == "valves_centred")}\n')
         out.flush()
 
     def command(kind):

@@ -4,15 +4,25 @@ Crashes and restarts (issue 6): kill -9 each node in turn during a run.
 One system tracks the sine of 0.2 rad at 0.5 Hz about 0.785 rad (the profile is in its params
 file, so a restarted reference generator starts it again).  Each node in turn is killed with
 SIGKILL, held dead for a second and restarted with the same arguments.  Measured: the others
-keep running; the plant's actuator torque reaches zero (valves centred) within input_timeout
-of the kill when the node is on the loop path, and the downstream watchdogs publish their
-safe outputs; after the restart, the time until the loop is closed again (the actuators push
-again: Python start-up and discovery, not the control system's doing) and from there until
+keep running; the plant holds with its valves centred (joint/true_state marked
+valves_centred) within input_timeout of the kill when the node is on the loop path, and the
+downstream watchdogs publish their safe outputs; the joint stays within the oil column's
+swing of where the hold began (a kill at standstill: a few mrad); after the restart, the time
+until the loop is closed again (the plant obeys force commands again: Python start-up and
+discovery, not the control system's doing) and from there until
 the tracking is back within 20 mrad for half a second, which must be within 2 s (5 s for the
 plant, which comes back as a new joint at rest at its initial angle); the controller's PID
 integral stays held while the actuation is gone, and no actuator is latched as failed.
+
+Mid-move (issue 16): the allocator killed while the joint moves at about 0.4 rad/s and kept
+dead for 3.5 s.  The plant's watchdog centres the valves after input_timeout; the oil columns
+(1057 N m/rad at 45 deg) stop the joint within v sqrt(I / k_j) (10 mrad at 0.4 rad/s) of where
+the hold began, it springs back and rests within a few tenths of a mrad of that point,
+creeping only by leakage.  Until this issue the safe state was zero force: the joint coasted
+on, stopped only by friction.
 """
 
+import math
 import os
 import signal
 import time
@@ -23,6 +33,9 @@ from fault_support import (
     clean_errors,
     DIAGNOSTICS_PERIOD_S,
     error_stats,
+    held_from,
+    hold_figures,
+    hold_note,
     in_window,
     INPUT_TIMEOUT_NS,
     is_level,
@@ -33,17 +46,17 @@ from fault_support import (
     now_ns,
     plant_stamps,
     probe_missed,
+    released_after,
     safe_outputs,
-    SAFE_TORQUE,
     since,
     sine_system,
     stamp,
+    swing_bound,
     TABLE,
     tracking_errors,
     wait_tracking,
     watchdog_late,
     WATCHDOG_PERIOD_NS,
-    zero_torque_from,
 )
 import pytest
 from ros_helpers import wait_until
@@ -61,8 +74,8 @@ TRACKING_BACK_NS = 2_000_000_000  # ... within 2 s of the loop closing again
 # transient of such a start (seen 1.3-2.6 s) is measured against 5 s.
 PLANT_BACK_NS = 5_000_000_000
 # Safe state within input_timeout of the kill: the first watchdog downstream trips after
-# input_timeout and checks every 10 ms; the zero command then reaches the plant (one more
-# callback per node on the way) and the force loops decay in a few ms.
+# input_timeout and checks every 10 ms; the safe output then reaches the plant (one more
+# callback per node on the way), which centres its valves for the next period it simulates.
 SAFE_BOUND_NS = INPUT_TIMEOUT_NS + 2 * WATCHDOG_PERIOD_NS + 10_000_000
 # A plant that publishes nothing for this long after a kill has stood still itself.
 FROZEN_NS = 500_000_000
@@ -107,9 +120,8 @@ def first_output_after(system, name, after_ns):
 
 
 def loop_closed_after(system, after_ns):
-    """Return the first true-state stamp after after_ns with actuator torque again, or None."""
-    return next((stamp(msg) for msg in in_window(system['truth'], after_ns)
-                 if abs(msg.effort[0]) > SAFE_TORQUE), None)
+    """Return the first true-state stamp after after_ns with the plant obeying commands again."""
+    return released_after(system, after_ns)
 
 
 @pytest.mark.parametrize('name', ORDER)
@@ -132,7 +144,7 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     assert wait_until(lambda: first_output_after(system, name, restarted), 60), \
         f'{name} never came back'
     first_output = first_output_after(system, name, restarted)
-    # The loop is closed again when the plant's actuators push again (the valves were
+    # The loop is closed again when the plant obeys force commands again (its valves were
     # centred): start-up of the process plus discovery by the nodes that consume its output.
     assert wait_until(lambda: loop_closed_after(system, restarted), 60), 'the loop never closed'
     back_up = loop_closed_after(system, restarted)
@@ -144,7 +156,8 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     if name == 'hydraulic_plant':
         safe = None  # no plant: its valves are not simulated; the others go safe
     else:
-        safe = zero_torque_from(system, killed, restarted)
+        safe = held_from(system, killed, restarted)
+    held = hold_figures(system, killed, safe, restarted) if safe else None
     safe_outputs_seen = {
         topic: min((stamp(msg) for msg in safe_outputs(system[topic], killed, restarted)),
                    default=None) for topic in ('effort', 'force')}
@@ -181,14 +194,16 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
           f'{1e3 * BACK_BOUND:.0f} mrad {since(back, judged)} after that; PID integral '
           f'while it was dead up to {outage_integral:.2f} N m; longest plant stall '
           f'{ms(plant_stall):.1f} ms; allocator latched {latched}; max error per 0.5 s after '
-          f'the node was back: {", ".join(f"{1e3 * b:.0f}" for b in bins)} mrad')
+          f'the node was back: {", ".join(f"{1e3 * b:.0f}" for b in bins)} mrad; '
+          f'{hold_note(held) if safe else "no plant"}')
     TABLE.add(f'kill -9 {name}', all(survivors.values()) and alive and back is not None,
               ms(safe - killed) if safe else (
                   f'others safe {ms(first_safe - killed):.0f}' if first_safe else 'never'),
               ms(back - restarted) if back else 'never', lost,
-              f'loop closed {ms(back_up - restarted):.0f} ms after the restart (start-up, '
-              f'discovery), tracking {ms(back - judged):.0f} ms later' if back
-              else 'tracking never back')
+              (f'{hold_note(held)}; ' if safe else '')
+              + (f'loop closed {ms(back_up - restarted):.0f} ms after the restart (start-up, '
+                 f'discovery), tracking {ms(back - judged):.0f} ms later' if back
+                 else 'tracking never back'))
 
     assert all(survivors.values()), survivors
     assert alive, system.alive()
@@ -203,9 +218,10 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     missing = [other for other, seen in errors_seen.items() if seen is None]
     assert missing == [], f'no ERROR from {missing} after {name} died'
     if name != 'hydraulic_plant':
-        assert safe is not None, 'the actuator torque never reached zero'
+        assert safe is not None, 'the plant never centred its valves'
         assert safe - killed <= SAFE_BOUND_NS + max(0, plant_stall - 2_000_000), \
             (ms(safe - killed), ms(plant_stall))
+        assert held['swing'] <= swing_bound(held), held
     if name in ('sensor_fusion', 'reference_generator', 'hydraulic_plant'):
         # The controller's watchdog publishes zero torque as a safe output.
         assert safe_outputs_seen['effort'] is not None
@@ -224,3 +240,58 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
         f'loop closed, not within {back_bound * 1e-9:g} s'
     assert wait_until(lambda: system.diagnostics.all_ok(), 3 * DIAGNOSTICS_PERIOD_S), {
         n: system.diagnostics.latest[f'/{n}'][3] for n in NODES}
+
+
+# Mid-move: killed when the probe sees the joint between these speeds (the sine peaks at
+# 0.63 rad/s), dead long enough for the held joint's swing to die down (about 2.5 s: the
+# leakage and friction are its only damping), creep measured over the last 0.5 s of it.
+MOVING = (0.35, 0.45)  # rad/s
+HOLD_OBSERVE_S = 3.5
+# Held for 3 s and more with no load: it rests within a few tenths of a mrad of where the hold
+# began (core: 0.2-0.4 mrad), and nothing makes it creep; bounds with margin for the swing's
+# last ringing and the friction's creep.
+REST_BOUND = 3.0  # mrad from the hold point
+CREEP_BOUND = 0.5  # mrad/s
+FASTEST = 0.7  # rad/s: above the sine's 0.63 rad/s peak and what 50 ms of a stale command adds
+
+
+def test_kill_9_allocator_mid_move_the_plant_holds_the_joint_where_it_was(system):
+    process = system.nodes['force_allocator']
+    truth = system['truth']
+    wait_tracking(system, BACK_BOUND)
+    assert wait_until(lambda: MOVING[0] <= abs(truth[-1].velocity[0]) <= MOVING[1], 10, 0.001)
+    killed = now_ns()
+    os.killpg(process.pid, signal.SIGKILL)
+    assert process.wait(5) == -signal.SIGKILL
+    time.sleep(max(0.0, (killed + HOLD_OBSERVE_S * 1e9 - now_ns()) * 1e-9))
+    restarted = now_ns()
+    system.start('force_allocator')
+    assert wait_until(lambda: released_after(system, restarted), 60), 'the loop never closed'
+    system.caught_up(restarted)
+
+    at_kill = max((msg for msg in in_window(truth, killed - 20_000_000, killed)),
+                  key=stamp, default=None)
+    hold = held_from(system, killed, restarted)
+    held = hold_figures(system, killed, hold, restarted)
+    plant = plant_stamps(system, killed - 10_000_000, hold or restarted)
+    plant_stall = max((b - a for a, b in zip(plant, plant[1:])), default=0)
+    print(f'\nkill -9 force_allocator at {abs(at_kill.velocity[0]) if at_kill else math.nan:.3f} '
+          f'rad/s: valves centred {since(hold, killed)} after the kill; '
+          f'{hold_note(held)}; longest plant stall {ms(plant_stall):.1f} ms')
+    TABLE.add(f'kill -9 force_allocator mid-move ({MOVING[0]}-{MOVING[1]} rad/s)',
+              hold is not None and system.alive()['hydraulic_plant'],
+              ms(hold - killed) if hold else 'never', None, 0, hold_note(held))
+
+    assert at_kill is not None and MOVING[0] - 0.05 <= abs(at_kill.velocity[0]), at_kill
+    assert hold is not None, 'the plant never centred its valves'
+    assert hold - killed <= SAFE_BOUND_NS + max(0, plant_stall - 2_000_000), \
+        (ms(hold - killed), ms(plant_stall))
+    # Between the kill and the hold the plant obeys the last command (its watchdog's time).
+    assert abs(held['from_fault'] - held['end']) <= 1e3 * FASTEST * (hold - killed) * 1e-9, held
+    # The oil columns stop it within their swing, then it rests near where the hold began.
+    assert held['swing'] <= swing_bound(held), held
+    assert held['swing'] <= 15.0, held
+    assert abs(held['end']) <= REST_BOUND, held
+    assert abs(held['creep']) <= CREEP_BOUND, held
+    # The loop takes over again when the allocator is back; the module goes on from there.
+    wait_tracking(system, BACK_BOUND, timeout=15.0)

@@ -26,7 +26,6 @@ from fault_support import (
     CONFIG,
     INPUT_TIMEOUT_NS,
     ms,
-    SAFE_TORQUE,
     since,
     SINE,
     TABLE,
@@ -97,7 +96,7 @@ def veth_pair(request):
 
 
 class Observed:
-    """The lines an observer wrote: diagnostics, true-state torques, effort commands."""
+    """The lines an observer wrote: diagnostics, true states (valves centred?), commands."""
 
     def __init__(self, path):
         self.path = path
@@ -182,9 +181,10 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
 
     # True states sampled after the link was down that still reached the loop side.
     crossing = [e for e in at_loop.arrivals('T', cut, restored) if e[2] > cut_done]
-    torques = [(e[2], abs(e[3])) for e in at_plant.arrivals('T', cut, restored)]
-    safe = next((stamp for index, (stamp, _) in enumerate(torques)
-                 if all(t <= SAFE_TORQUE for _, t in torques[index:])), None)
+    # The plant holds (valves centred) from the first true state from which all are marked.
+    held = [(e[2], e[3] == 1) for e in at_plant.arrivals('T', cut, restored)]
+    safe = next((stamp for index, (stamp, _) in enumerate(held)
+                 if all(centred for _, centred in held[index:])), None)
     plant_error = at_plant.diagnostics('/hydraulic_plant', ERROR, cut)
     # The watchdogs count from the last input they got: the last force command that reached
     # the plant's namespace, the last true state (published with actuators/state) that

@@ -25,6 +25,9 @@ from fault_support import (
     DIAGNOSTICS_PERIOD_S,
     error_stats,
     finite_everywhere,
+    held_from,
+    hold_figures,
+    hold_note,
     in_window,
     INPUT_TIMEOUT_NS,
     latched_failures,
@@ -38,11 +41,11 @@ from fault_support import (
     SINE,
     sine_system,
     stamp,
+    swing_bound,
     System,
     TABLE,
     tracking_errors,
     wait_tracking,
-    zero_torque_from,
 )
 import pytest
 from ros_helpers import next_domain_id, wait_until
@@ -181,7 +184,8 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
         system.caught_up(end)
     finally:
         restored, _ = system.set('hydraulic_plant', {'link.drop_fraction': 0.0})
-    safe = zero_torque_from(system, request, end)
+    safe = held_from(system, request, end)
+    held = hold_figures(system, request, safe, end)
     drift = error_stats(tracking_errors(system, request, end))[1]
     outage_integral = max_pid_integral(system, request + INPUT_TIMEOUT_NS, end)
     # Nothing is done to help it back (no ~/clear_actuator_faults): 5 s to recover by itself.
@@ -209,19 +213,22 @@ def test_total_loss_centres_the_valves_and_the_loop_recovers(system):
           f'within 10 mrad by itself {since(back, restored)} after restoring, max error after '
           f'{1e3 * after:.1f} mrad (a joint standing still for {REACTION_NS / 1e6:.0f} ms: '
           f'{1e3 * standing:.1f} mrad), peak torque {kick:.2f} N m; PID integral during the '
-          f'outage up to {outage_integral:.2f} N m')
+          f'outage up to {outage_integral:.2f} N m; {hold_note(held)}')
     TABLE.add('link loss 1.0 (total)', alive and safe is not None and back is not None,
               ms(safe - request) if safe else 'never',
               ms(back - restored) if back else 'never',
-              lost, f'plant ERROR "valves centred"; drift {1e3 * drift:.0f} mrad'
+              lost, f'plant ERROR "valves centred"; {hold_note(held)}; tracking error '
+              f'{1e3 * drift:.0f} mrad (the sine moves on)'
               + ('; allocator latched both actuators failed' if 'both' in latched else ''))
 
     assert alive, system.alive()
-    assert safe is not None, 'actuator torque never reached zero'
+    assert safe is not None, 'the plant never centred its valves'
     # The plant's watchdog: input_timeout after the last command taken (at the latest when
-    # the parameter was applied, before the reply), checked at each 2 ms tick; the force
-    # loops then decay in a few ms.
+    # the parameter was applied, before the reply), checked at each 2 ms tick; the next
+    # period simulated then holds.
     assert safe - reply <= INPUT_TIMEOUT_NS + 20_000_000, ms(safe - reply)
+    # Lost at a turning point (at rest): held where it was, within the oil column's swing.
+    assert held['swing'] <= swing_bound(held), held
     assert report is not None and report_delay <= INPUT_TIMEOUT_NS + 1.5e9, report_delay
     assert lost == 0
     # Both forces missing at once is a common cause (no actuator latched), and the controller

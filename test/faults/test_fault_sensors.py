@@ -33,6 +33,9 @@ from fault_support import (
     first_mode,
     fusion_modes,
     GEOMETRY,
+    held_from,
+    hold_figures,
+    hold_note,
     in_window,
     INPUT_TIMEOUT_NS,
     is_level,
@@ -47,12 +50,12 @@ from fault_support import (
     since,
     sine_system,
     stamp,
+    swing_bound,
     System,
     TABLE,
     tracking_errors,
     wait_tracking,
     WATCHDOG_PERIOD_NS,
-    zero_torque_from,
 )
 import pytest
 from ros_helpers import next_domain_id, wait_until
@@ -317,7 +320,7 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
               + ('' if when == 'moving' else f' ({when})'),
               alive and detected is not None and recovered is not None and rms <= RMS_BOUND,
               None, ms(recovered - clear) if recovered else 'never', lost,
-              'fusion ERROR, healthy sensor blamed too; loop safe, joint coasting' if misblamed
+              'fusion ERROR, healthy sensor blamed too; loop safe, joint held' if misblamed
               else f'healthy rho_{healthy} blamed, joint follows the faulty sensor' if wrong
               else f'detected in {detect_samples} samples; RMS {1e3 * rms:.1f} mrad on one sensor')
 
@@ -356,8 +359,8 @@ def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
     truth = system['truth']
     wait_tracking(system)
     dropped_before = system.diagnostics.dropped_total()
-    # At the sine's turning point (the torque is largest there and the joint hardly coasts
-    # once the valves are centred).
+    # At the sine's turning point (the torque is largest there and the joint is at rest when
+    # the valves are centred).
     assert wait_until(lambda: abs(truth[-1].velocity[0]) < 0.05
                       and truth[-1].position[0] > 0.9, 5, 0.002)
     both = {**fault_values('sensor', 1, 'dropout'), **fault_values('sensor', 2, 'dropout')}
@@ -382,7 +385,8 @@ def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
     onset = min(first_faulty_sample(system, 1, request) or math.inf,
                 first_faulty_sample(system, 2, request) or math.inf)
     published = [stamp(msg) for msg in in_window(system['joint'], onset, end)]
-    safe = zero_torque_from(system, onset, end)
+    safe = held_from(system, onset, end)
+    held = hold_figures(system, onset, safe, end)
     plant_report = system.diagnostics.latest.get(PLANT)
 
     time.sleep(3.0)
@@ -397,14 +401,15 @@ def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
     lost = probe_missed(system, request, settled) + (
         system.diagnostics.dropped_total() - dropped_before)
     alive = all(system.alive().values())
-    print(f'\nboth sensors dropout: valves centred (torque <= 0.05 N m) {since(safe, onset)} '
+    print(f'\nboth sensors dropout: valves centred {since(safe, onset)} '
           f'after the first NaN sample; plant reports {LEVELS.get(plant_report[2])} '
           f'"{plant_report[3]}"; joint/state back {since(resumed, clear)} after clearing, '
           f'tracking within {1e3 * back_bound:.1f} mrad after {since(back, clear)}, peak torque '
-          f'{kick:.2f} N m')
+          f'{kick:.2f} N m; {hold_note(held)}')
     TABLE.add('both sensors dropout', alive and safe is not None and back is not None,
               ms(safe - onset) if safe else 'never', ms(back - clear) if back else 'never',
-              lost, 'fusion, controller, allocator ERROR; valves centred by the allocator')
+              lost, "fusion, controller, allocator ERROR; valves centred on the allocator's "
+              f'safe output: {hold_note(held)}')
 
     assert alive, system.alive()
     assert published == [], f'{len(published)} joint/state published with both sensors NaN'
@@ -412,14 +417,16 @@ def test_both_sensors_faulty_fusion_error_loop_safe_and_back(system, baseline):
     assert 'rho_1' in errors_seen['sensor_fusion'][3] and 'rho_2' in \
         errors_seen['sensor_fusion'][3]
     assert 'joint/state' in errors_seen['joint_controller'][3]
-    assert safe is not None, 'actuator torque never reached zero'
-    # Controller watchdog (input_timeout) + its 10 ms check + the force loops' decay (2-3 ms
-    # time constant) + the allocator's and plant's reaction: one more watchdog period each.
+    assert safe is not None, 'the plant never centred its valves'
+    # Controller watchdog (input_timeout) + its 10 ms check + the allocator's and plant's
+    # reaction (the plant holds from the next period it simulates): one more period each.
     # A stall of the machine (seen as a gap in the plant's samples) delays all of it.
     plant = plant_stamps(system, onset - 10_000_000, safe)
     stall = max((b - a for a, b in zip(plant, plant[1:])), default=0)
     assert safe - onset <= INPUT_TIMEOUT_NS + 3 * WATCHDOG_PERIOD_NS + 10_000_000 + max(
         0, stall - 4_000_000), (ms(safe - onset), ms(stall))
+    # Lost at a turning point (at rest): held where it was, within the oil column's swing.
+    assert held['swing'] <= swing_bound(held), held
     assert resumed is not None and resumed - clear < 1_000_000_000
     assert back is not None, 'tracking never came back'
     assert kick < 40.0, f'{kick:.1f} N m after resuming'

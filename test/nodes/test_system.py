@@ -19,7 +19,7 @@ from ros_helpers import next_domain_id, Probe, Processes, wait_until
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from msg_adapters import joint_reading_from_msg, stamp_to_ns
+from msg_adapters import is_valves_centred, joint_reading_from_msg, stamp_to_ns
 
 pytestmark = pytest.mark.ros
 
@@ -201,8 +201,12 @@ def test_watchdog_goes_safe_and_recovers_by_itself(system):
         assert wait_until(lambda: diagnostics['/hydraulic_plant'][0] == DiagnosticStatus.ERROR,
                           5), diagnostics['/hydraulic_plant']
         time.sleep(0.3)
-        torque = [abs(joint_reading_from_msg(msg).torque) for msg in truth[-50:]]
-        assert max(torque) < 0.5, f'actuator torque {max(torque):.2f} N m with valves centred'
+        # Valves centred: the plant holds the joint (marked samples) where it stood, not a
+        # zero force that would leave it free.
+        held = list(truth)[-50:]
+        assert all(is_valves_centred(msg) for msg in held), [m.header.frame_id for m in held]
+        angles = [joint_reading_from_msg(msg).gamma for msg in held]
+        assert max(angles) - min(angles) < 2e-3, f'held joint moved {max(angles) - min(angles)}'
     finally:
         os.kill(allocator.pid, signal.SIGCONT)
     assert wait_until(lambda: diagnostics['/hydraulic_plant'][0] == DiagnosticStatus.OK, 5)
