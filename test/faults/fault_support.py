@@ -753,7 +753,8 @@ class FaultTable:
             'valves_centred from then on: the pistons locked on their oil columns, not zero '
             'force), and in the notes what the joint did meanwhile: where it was held against '
             "where the hold began, its swing, what it moved from the fault on (the watchdog's "
-            'time included) and its creep over the last 0.5 s; "-" where no safe state is '
+            'time included) and its creep over the last 0.5 s (a hold of about 1 s still '
+            'rings: there it is the ringing\'s drift); "-" where no safe state is '
             'expected.  Recovery: time from removing the fault '
             '(or restarting) until the loop is back (fusion on both sensors, allocator on '
             'both actuators, or tracking within its normal envelope for 0.5 s).  Data lost: '

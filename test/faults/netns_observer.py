@@ -7,7 +7,7 @@ actuators/force_command on the domain of its environment and prints one line per
 flushed, to stdout:
 
     D <arrival ns> <level> <name> <message>
-    T <arrival ns> <stamp ns> <1 if the plant holds (valves centred) else 0>
+    T <arrival ns> <stamp ns> <1 if the plant holds (valves centred) else 0> <angle (rad)>
     E <arrival ns> <stamp ns> <1 if a safe output else 0>
     F <arrival ns> <stamp ns> <1 if a safe output else 0>
 
@@ -53,9 +53,9 @@ def main():
                     out.write(f'L {now} {status.name} {value.value}\n')
         out.flush()
 
-    def on_truth(msg):  # 1 while the plant holds with its valves centred
+    def on_truth(msg):  # 1 while the plant holds with its valves centred, and the angle
         out.write(f'T {time.time_ns()} {_stamp(msg)} '
-                  f'{int(msg.header.frame_id == "valves_centred")}\n')
+                  f'{int(msg.header.frame_id == "valves_centred")} {msg.position[0]!r}\n')
         out.flush()
 
     def command(kind):

@@ -28,6 +28,7 @@ from fault_support import (
     ms,
     since,
     SINE,
+    swing_bound,
     TABLE,
     WATCHDOG_PERIOD_NS,
     write_params,
@@ -107,7 +108,10 @@ class Observed:
             parts = line.split(' ', 4)
             if parts[0] == 'D' and len(parts) == 5:
                 entries.append(('D', int(parts[1]), int(parts[2]), parts[3], parts[4]))
-            elif parts[0] in 'TEF' and len(parts) == 4:
+            elif parts[0] == 'T' and len(parts) == 5:  # ..., valves centred, angle
+                entries.append(('T', int(parts[1]), int(parts[2]), float(parts[3]),
+                                float(parts[4])))
+            elif parts[0] in 'EF' and len(parts) == 4:
                 entries.append((parts[0], int(parts[1]), int(parts[2]), float(parts[3])))
             elif parts[0] == 'L' and len(parts) == 4:
                 entries.append(('L', int(parts[1]), parts[2], float(parts[3])))
@@ -182,9 +186,14 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
     # True states sampled after the link was down that still reached the loop side.
     crossing = [e for e in at_loop.arrivals('T', cut, restored) if e[2] > cut_done]
     # The plant holds (valves centred) from the first true state from which all are marked.
-    held = [(e[2], e[3] == 1) for e in at_plant.arrivals('T', cut, restored)]
-    safe = next((stamp for index, (stamp, _) in enumerate(held)
-                 if all(centred for _, centred in held[index:])), None)
+    held = [(e[2], e[3] == 1, e[4]) for e in at_plant.arrivals('T', cut, restored)]
+    safe = next((stamp for index, (stamp, _, _) in enumerate(held)
+                 if all(centred for _, centred, _ in held[index:])), None)
+    # What the joint did while held: its angle against the one where the hold began.
+    angles = [angle for stamp, _, angle in held if safe and stamp >= safe]
+    hold_note = (f'held at {1e3 * (angles[-1] - angles[0]):+.1f} mrad from where the hold '
+                 f'began (swing {1e3 * max(abs(a - angles[0]) for a in angles):.1f} mrad)'
+                 if angles else 'never held')
     plant_error = at_plant.diagnostics('/hydraulic_plant', ERROR, cut)
     # The watchdogs count from the last input they got: the last force command that reached
     # the plant's namespace, the last true state (published with actuators/state) that
@@ -214,17 +223,21 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
           f'{since(controller_safe, last_state)} after the last state arrived (its watchdog '
           f'late by up to {ms(controller_late):.1f} ms); restored: true '
           f'state back after {since(truth_back, restored)}, controller answering after '
-          f'{since(answers_back, restored)}')
+          f'{since(answers_back, restored)}; {hold_note}')
     TABLE.add('cross-host link cut (veth down 1.5 s)', alive and safe is not None
               and answers_back is not None, ms(safe - cut) if safe else 'never',
               ms(answers_back - restored) if answers_back else 'never', 0,
-              f'controller side safe after {ms(controller_safe - cut):.0f} ms; resumed by '
-              'itself' if controller_safe and answers_back else 'see test output')
+              f'{hold_note}; controller side safe after {ms(controller_safe - cut):.0f} ms; '
+              'resumed by itself' if controller_safe and answers_back else 'see test output')
 
     assert alive, 'a node died'
     assert flowing > 100, f'only {flowing} true states/s crossed the link'
     assert crossing == [], f'{len(crossing)} true states arrived with the link down'
     assert safe is not None, 'the valves were never centred'
+    # Cut at any point of the sine: the oil columns stop it within their swing (swing_bound)
+    # for the worst the sine and 50 ms of a stale command give, 0.7 rad/s and 2 N m: 29 mrad.
+    worst = swing_bound({'angle': angles[0], 'speed': 0.7, 'torque': 2.0})
+    assert 1e3 * max(abs(a - angles[0]) for a in angles) <= worst, hold_note
     assert last_command is not None
     assert safe - last_command <= SAFE_BOUND_NS + max(0, plant_stall - 2_000_000), \
         (ms(safe - last_command), ms(plant_stall))
