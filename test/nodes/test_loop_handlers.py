@@ -238,3 +238,21 @@ def test_allocator_fault_monitor_starts_afresh_when_simulated_time_goes_back(mak
     assert node.detected_failures() == ['actuator_1']
     node.on_actuators(run[0])  # stamped before the last: a new run
     assert node.detected_failures() == []
+
+
+def test_allocator_compares_no_forces_while_the_plant_holds_on_its_safe_output(make_node):
+    # In the safe state the plant holds with its valves centred: the measured forces are the
+    # oil columns' answer to the motion, not a commanded force, and must not latch a failure.
+    node = make_node(ForceAllocatorNode, input_timeout=10.0, **{'fault.detect_samples': 5})
+    geometry = node.geometry
+    (rho_1, rho_2), period_ns = geometry.lengths(0.7), 2_000_000
+    one_sided = [actuator_reading_to_msg(ActuatorReading(rho_1, rho_2, 0.0, 0.0, 100.0, 0.0),
+                                         k * period_ns) for k in range(1, 301)]
+    assert node.safe  # no effort command yet: the allocator sends its safe output
+    for msg in one_sided[:150]:
+        node.on_actuators(msg)
+    assert node.detected_failures() == []
+    node.safe = False  # the same readings against an ordinary command of zero force
+    for msg in one_sided[150:]:
+        node.on_actuators(msg)
+    assert node.detected_failures() == ['actuator_1']
