@@ -196,16 +196,28 @@ def test_watchdog_goes_safe_and_recovers_by_itself(system):
     from diagnostic_msgs.msg import DiagnosticStatus
     diagnostics, truth = system['diagnostics'], system['truth']
     allocator = system['nodes']['force_allocator']
+    stopped = time.time_ns()
     os.kill(allocator.pid, signal.SIGSTOP)
     try:
         assert wait_until(lambda: diagnostics['/hydraulic_plant'][0] == DiagnosticStatus.ERROR,
                           5), diagnostics['/hydraulic_plant']
-        time.sleep(0.3)
-        # Valves centred: the plant holds the joint (marked samples) where it stood, not a
-        # zero force that would leave it free.
-        held = list(truth)[-50:]
-        assert all(is_valves_centred(msg) for msg in held), [m.header.frame_id for m in held]
-        angles = [joint_reading_from_msg(msg).gamma for msg in held]
+        # Valves centred: from input_timeout (50 ms) after the commands stopped the plant holds
+        # the joint where it stood (samples marked valves_centred), not a zero force that
+        # would leave it free.  Judged on the samples stamped 0.2-0.4 s after the stop, once
+        # the probe has them; the one exception is a sample just after the plant itself
+        # stood still for longer than input_timeout (it simulates that catch-up with the
+        # command it had: it could not have received any meanwhile).
+        window = (stopped + 200_000_000, stopped + 400_000_000)
+        assert wait_until(lambda: truth and stamp_to_ns(truth[-1].header.stamp) >= window[1],
+                          10), 'the probe never received the samples after the stop'
+        samples = [msg for msg in list(truth)
+                   if stopped <= stamp_to_ns(msg.header.stamp) <= window[1]]
+        stamps = [stamp_to_ns(msg.header.stamp) for msg in samples]
+        judged = [msg for index, msg in enumerate(samples) if stamps[index] >= window[0]
+                  and stamps[index] - stamps[index - 1] <= 50_000_000]
+        assert len(judged) > 10, len(judged)
+        assert all(is_valves_centred(msg) for msg in judged), [m.header.frame_id for m in judged]
+        angles = [joint_reading_from_msg(msg).gamma for msg in judged]
         assert max(angles) - min(angles) < 2e-3, f'held joint moved {max(angles) - min(angles)}'
     finally:
         os.kill(allocator.pid, signal.SIGCONT)
