@@ -599,6 +599,11 @@ def hold_figures(system, fault_ns, hold_ns, end_ns, creep_s=0.5):
     the watchdog's time included); 'creep': the drift rate over the last creep_s s (a line
     fitted to the angle: a creep only once the swing has died down, as a rate it is biased by
     a swing still ringing).
+
+    The hold point is the plant's own (hold_angle_rad on /diagnostics, reported while it
+    holds): the first marked sample can be the end of a long held interval when the plant
+    stood still itself.  Without a report, that sample's angle.  The speed and torque are the
+    largest of the samples just before and at the hold's first.
     """
     if hold_ns is None:
         return None
@@ -606,7 +611,12 @@ def hold_figures(system, fault_ns, hold_ns, end_ns, creep_s=0.5):
     held = [msg for msg in truth if msg.stamp >= hold_ns]
     if not held:
         return None
-    start = held[0].position[0]
+    released = released_after(system, hold_ns) or math.inf
+    angles = [float(entry[4]['hold_angle_rad']) for entry in list(system.diagnostics.history)
+              if entry[1] == '/hydraulic_plant' and 'hold_angle_rad' in entry[4]
+              and hold_ns < entry[0] < released + 200_000_000]
+    start = angles[0] if angles else held[0].position[0]
+    around = truth[max(truth.index(held[0]) - 1, 0):truth.index(held[0]) + 1]
     tail = [msg for msg in held if msg.stamp >= end_ns - int(creep_s * 1e9)]
     if len(tail) > 2:
         times = [(msg.stamp - tail[0].stamp) * 1e-9 for msg in tail]
@@ -616,7 +626,8 @@ def hold_figures(system, fault_ns, hold_ns, end_ns, creep_s=0.5):
             sum((t - mean_t) ** 2 for t in times), 1e-300)
     else:
         creep = math.nan
-    return {'angle': start, 'speed': abs(held[0].velocity[0]), 'torque': held[0].effort[0],
+    return {'angle': start, 'speed': max(abs(msg.velocity[0]) for msg in around),
+            'torque': max((msg.effort[0] for msg in around), key=abs),
             'swing': 1e3 * max(abs(msg.position[0] - start) for msg in held),
             'end': 1e3 * (held[-1].position[0] - start),
             'from_fault': 1e3 * (held[-1].position[0] - truth[0].position[0]),
@@ -642,6 +653,25 @@ def swing_bound(held):
     k_joint = HOLD_STIFFNESS * (j_1 * j_1 + j_2 * j_2)  # N m/rad
     natural = math.sqrt(k_joint / INERTIA)  # rad/s
     return 1e3 * 1.25 * (held['speed'] / natural + 2.0 * abs(held['torque']) / k_joint) + 1.0
+
+
+LEAK_DAMPING = 4.0e5  # N s/m per actuator: A^2 / C_tp, the leakage in series with the spring
+LEAK_TIME = 1.25  # s: V_t / (4 beta_e C_tp), the time a held force takes to leak away
+
+
+def rest_bound(held):
+    """
+    Return how far (mrad) from the hold point the held joint may come to rest, with no load.
+
+    The leakage lets the piston move while the oil columns carry force: stopping the joint
+    (momentum I v) and letting the trapped torque tau_0 leak away (impulse tau_0 tau_L) pass
+    (I v + |tau_0| tau_L) / c_j of travel, c_j = c (j_1^2 + j_2^2); 50 % and 1 mrad more for
+    friction and a swing still ringing.
+    """
+    j_1, j_2 = GEOMETRY.jacobian(held['angle'])
+    damping = LEAK_DAMPING * (j_1 * j_1 + j_2 * j_2)  # N m s/rad
+    impulse = INERTIA * held['speed'] + abs(held['torque']) * LEAK_TIME
+    return 1e3 * 1.5 * impulse / damping + 1.0
 
 
 def hold_note(figures):

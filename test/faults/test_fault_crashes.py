@@ -47,6 +47,7 @@ from fault_support import (
     plant_stamps,
     probe_missed,
     released_after,
+    rest_bound,
     safe_outputs,
     since,
     sine_system,
@@ -247,10 +248,10 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
 # leakage and friction are its only damping), creep measured over the last 0.5 s of it.
 MOVING = (0.35, 0.45)  # rad/s
 HOLD_OBSERVE_S = 3.5
-# Held for 3 s and more with no load: it rests within a few tenths of a mrad of where the hold
-# began (core: 0.2-0.4 mrad), and nothing makes it creep; bounds with margin for the swing's
-# last ringing and the friction's creep.
-REST_BOUND = 3.0  # mrad from the hold point
+# Held for 3 s and more with no load: it rests near where the hold began (rest_bound: the
+# leakage flow that stopping it and relaxing the trapped torque took; core: 0.2-0.4 mrad from
+# 0.39 rad/s with nothing trapped), and nothing makes it creep; bound with margin for the
+# swing's last ringing and the friction's creep.
 CREEP_BOUND = 0.5  # mrad/s
 FASTEST = 0.7  # rad/s: above the sine's 0.63 rad/s peak and what 50 ms of a stale command adds
 
@@ -290,8 +291,8 @@ def test_kill_9_allocator_mid_move_the_plant_holds_the_joint_where_it_was(system
     assert abs(held['from_fault'] - held['end']) <= 1e3 * FASTEST * (hold - killed) * 1e-9, held
     # The oil columns stop it within their swing, then it rests near where the hold began.
     assert held['swing'] <= swing_bound(held), held
-    assert held['swing'] <= 15.0, held
-    assert abs(held['end']) <= REST_BOUND, held
+    assert held['swing'] <= 20.0, held  # whatever the speed within MOVING and 50 ms later
+    assert abs(held['end']) <= rest_bound(held), held
     assert abs(held['creep']) <= CREEP_BOUND, held
     # The loop takes over again when the allocator is back; the module goes on from there.
     wait_tracking(system, BACK_BOUND, timeout=15.0)
