@@ -598,7 +598,7 @@ def hold_figures(system, fault_ns, hold_ns, end_ns, creep_s=0.5):
     gamma at end_ns minus gamma at fault_ns (what the joint moved between the fault and the end,
     the watchdog's time included); 'creep': the drift rate over the last creep_s s (a line
     fitted to the angle: a creep only once the swing has died down, as a rate it is biased by
-    a swing still ringing).
+    a swing still ringing); 'ringing': the largest departure (mrad) from that line.
 
     The hold point is the plant's own (hold_angle_rad on /diagnostics, reported while it
     holds): the first marked sample can be the end of a long held interval when the plant
@@ -624,14 +624,15 @@ def hold_figures(system, fault_ns, hold_ns, end_ns, creep_s=0.5):
         mean_t, mean_a = sum(times) / len(times), sum(angles) / len(angles)
         creep = sum((t - mean_t) * (a - mean_a) for t, a in zip(times, angles)) / max(
             sum((t - mean_t) ** 2 for t in times), 1e-300)
+        ringing = max(abs(a - mean_a - creep * (t - mean_t)) for t, a in zip(times, angles))
     else:
-        creep = math.nan
+        creep = ringing = math.nan
     return {'angle': start, 'speed': max(abs(msg.velocity[0]) for msg in around),
             'torque': max((msg.effort[0] for msg in around), key=abs),
             'swing': 1e3 * max(abs(msg.position[0] - start) for msg in held),
             'end': 1e3 * (held[-1].position[0] - start),
             'from_fault': 1e3 * (held[-1].position[0] - truth[0].position[0]),
-            'creep': 1e3 * creep}
+            'creep': 1e3 * creep, 'ringing': 1e3 * ringing}
 
 
 # The held joint (core.hydraulics, "Valves centred"): each actuator's oil column is a spring

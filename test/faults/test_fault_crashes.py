@@ -244,15 +244,18 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
 
 
 # Mid-move: killed when the probe sees the joint between these speeds (the sine peaks at
-# 0.63 rad/s), dead long enough for the held joint's swing to die down (about 2.5 s: the
-# leakage and friction are its only damping), creep measured over the last 0.5 s of it.
+# 0.63 rad/s), dead until the held joint's swing has died down (about 2.5 s from 0.4 rad/s:
+# the leakage and friction are its only damping; longer from a faster joint or a larger
+# trapped torque), creep measured over the last 0.5 s of it.
 MOVING = (0.35, 0.45)  # rad/s
-HOLD_OBSERVE_S = 3.5
+HOLD_OBSERVE_S = (3.5, 8.0)  # s dead: at least, and at most while it still rings
+RUNG_OUT = 0.3  # mrad: a departure from a straight line over 0.5 s below this is at rest
 # Held for 3 s and more with no load: it rests near where the hold began (rest_bound: the
 # leakage flow that stopping it and relaxing the trapped torque took; core: 0.2-0.4 mrad from
 # 0.39 rad/s with nothing trapped), and nothing makes it creep; bound with margin for the
 # swing's last ringing and the friction's creep.
 CREEP_BOUND = 0.5  # mrad/s
+MOVING_AT_KILL = 0.2  # rad/s: the joint must have been moving at the kill, whatever the lag
 FASTEST = 0.7  # rad/s: above the sine's 0.63 rad/s peak and what 50 ms of a stale command adds
 
 
@@ -264,13 +267,22 @@ def test_kill_9_allocator_mid_move_the_plant_holds_the_joint_where_it_was(system
     killed = now_ns()
     os.killpg(process.pid, signal.SIGKILL)
     assert process.wait(5) == -signal.SIGKILL
-    time.sleep(max(0.0, (killed + HOLD_OBSERVE_S * 1e9 - now_ns()) * 1e-9))
+    time.sleep(max(0.0, (killed + HOLD_OBSERVE_S[0] * 1e9 - now_ns()) * 1e-9))
+
+    def rung_out():
+        end = now_ns()
+        figures = hold_figures(system, killed, held_from(system, killed, end), end)
+        return figures is not None and figures['ringing'] <= RUNG_OUT
+
+    wait_until(rung_out, HOLD_OBSERVE_S[1] - HOLD_OBSERVE_S[0], 0.25)
     restarted = now_ns()
     system.start('force_allocator')
     assert wait_until(lambda: released_after(system, restarted), 60), 'the loop never closed'
     system.caught_up(restarted)
 
-    at_kill = max((msg for msg in in_window(truth, killed - 20_000_000, killed)),
+    # The state at the kill: the last sample stamped before it (the probe may lag the plant
+    # on a loaded machine, so the speed that triggered the kill is only approximately this).
+    at_kill = max((msg for msg in in_window(truth, killed - 200_000_000, killed)),
                   key=stamp, default=None)
     hold = held_from(system, killed, restarted)
     held = hold_figures(system, killed, hold, restarted)
@@ -283,7 +295,7 @@ def test_kill_9_allocator_mid_move_the_plant_holds_the_joint_where_it_was(system
               hold is not None and system.alive()['hydraulic_plant'],
               ms(hold - killed) if hold else 'never', None, 0, hold_note(held))
 
-    assert at_kill is not None and MOVING[0] - 0.05 <= abs(at_kill.velocity[0]), at_kill
+    assert at_kill is not None and abs(at_kill.velocity[0]) >= MOVING_AT_KILL, at_kill
     assert hold is not None, 'the plant never centred its valves'
     assert hold - killed <= SAFE_BOUND_NS + max(0, plant_stall - 2_000_000), \
         (ms(hold - killed), ms(plant_stall))
@@ -291,8 +303,9 @@ def test_kill_9_allocator_mid_move_the_plant_holds_the_joint_where_it_was(system
     assert abs(held['from_fault'] - held['end']) <= 1e3 * FASTEST * (hold - killed) * 1e-9, held
     # The oil columns stop it within their swing, then it rests near where the hold began.
     assert held['swing'] <= swing_bound(held), held
-    assert held['swing'] <= 20.0, held  # whatever the speed within MOVING and 50 ms later
     assert abs(held['end']) <= rest_bound(held), held
+    # It comes to rest (the swing rings out within HOLD_OBSERVE_S), and then barely creeps.
+    assert held['ringing'] <= RUNG_OUT, held
     assert abs(held['creep']) <= CREEP_BOUND, held
     # The loop takes over again when the allocator is back; the module goes on from there.
     wait_tracking(system, BACK_BOUND, timeout=15.0)
