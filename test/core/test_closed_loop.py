@@ -162,9 +162,10 @@ def test_error_bound_stops_a_run():
     assert abs(run.error[-1]) > 0.1 and all(abs(e) <= 0.1 for e in run.error[:-1])
 
 
-def test_lost_fusion_gives_zero_force_and_never_raises():
+def test_lost_fusion_sends_no_command_and_never_raises():
     # Length noise of 5 cm puts most readings outside [k, k + 2 r]: the fusion cannot answer
-    # those samples, and the plant then gets zero force, as its watchdog gives.
+    # those samples, no force is commanded (recorded as 0 N) and the plant centres its
+    # valves for the next period, as its watchdog does (not a zero-force command).
     run = simulate(SINE, 0.2, plant_options={'length_noise_std': 0.05})
     assert run.fusion_errors > 0
     lost = [i for i, g in enumerate(run.gamma_measured) if g is None]
