@@ -1,13 +1,18 @@
 """
-Per-sample joint control laws (eqs. 12-17, 22): PD, robust-servomechanism PID, H-infinity lead.
+Per-sample joint control laws (eqs. 12-17, 22): PD, PID, H-infinity lead and mixsyn.
 
-Plain scalar Python with no numpy or python-control, so a node loads it quickly and its step
-costs microseconds.  ``JointController`` holds the active law, turns one sample of reference and
-measurement into a saturated torque, and can be reconfigured live without bumps.  The transfer
-functions of the same designs are in ``control_design``.
+PD, robust-servomechanism PID, H-infinity lead, and the synthesized mixed-sensitivity
+H-infinity controller (``mixsyn``, designed in ``synthesis``, run here as a state-space
+difference equation).  Plain scalar Python with no numpy or python-control, so a node loads
+it quickly and its step costs microseconds.  ``JointController`` holds the active law, turns
+one sample of reference and measurement into a saturated torque, and can be reconfigured live
+without bumps.  The transfer functions of the same designs are in ``control_design``.  The
+mixsyn design needs numpy, python-control and slycot: ``synthesis`` is imported only when that
+law is selected, and only when its settings change, never per sample.
 """
 
 from dataclasses import dataclass
+import functools
 import math
 
 from dualjoint_ros.core.validation import positive_number
@@ -22,12 +27,16 @@ __all__ = [
     'DEFAULT_PID_POLE',
     'JointController',
     'LEAD_STATE_TORQUE_MULTIPLE',
+    'MIXSYN_DEFAULTS',
+    'MIXSYN_PARAMETERS',
+    'MixsynLaw',
     'hinf_lead_parameters',
+    'mixsyn_settings',
     'pd_gains',
     'pid_gains',
 ]
 
-CONTROLLER_TYPES = ('pd', 'pid', 'hinf')
+CONTROLLER_TYPES = ('pd', 'pid', 'hinf', 'mixsyn')
 
 # PID poles at -5 rad/s (triple): with a 50 Hz first-order actuator lag the loop has gain
 # margin -18.9 dB and phase margin 68.4 deg, the paper's "about -18 dB, 70 deg" (physics.md);
@@ -45,6 +54,38 @@ DEFAULT_OMEGA_A = 15.0
 # lead's high- to low-frequency gain ratio is 9), so with 9 the clamp acts only after errors
 # 1.125 times larger than that; in the tracking range it is inactive.
 LEAD_STATE_TORQUE_MULTIPLE = 9.0
+
+# Weights of the mixsyn design (see synthesis.design_weights for the reasons), all
+# **[estimate]**: setting -> (default, low, high, unit, description).  The node's mixsyn.*
+# parameters are made from this table, so their ranges are the ones the core accepts.
+MIXSYN_PARAMETERS = {
+    'mixsyn_bandwidth': (
+        10.0, 1.0, 50.0, 'rad/s', 'W1 corner omega_b: |S| is asked below 1 under it (the loop '
+        'crosses over near 1.7 omega_b)'),
+    'mixsyn_peak_sensitivity': (
+        2.0, 1.1, 10.0, '', 'W1 high-frequency level 1/M: bound M on the peak |S|'),
+    'mixsyn_dc_sensitivity': (
+        1e-3, 1e-5, 0.1, '', 'W1 low-frequency level A: its pole at -A omega_b becomes the '
+        'integrator after synthesis'),
+    'mixsyn_effort_weight': (
+        1e-3, 1e-6, 0.1, 'rad/(N m)', 'W2: weight on the torque K S'),
+    'mixsyn_disturbance_weight': (
+        0.01, 1e-3, 1.0, '', 'Input torque disturbance weight, times I_hat omega_b^2: forces '
+        'integral action (W1 S G)'),
+    'mixsyn_actuator_hz': (
+        50.0, 10.0, 1000.0, 'Hz', 'Nominal actuator force lag of the design plant (50 Hz: '
+        'large amplitude [paper])'),
+    'mixsyn_uncertainty_corner_hz': (
+        20.0, 1.0, 200.0, 'Hz', 'W3 corner: the multiplicative uncertainty rises from here '
+        '(actuator roll-off), 10-fold by 10 times it'),
+    'mixsyn_inertia_ratio_min': (
+        0.36 / 0.71, 0.01, 1.0, '', "Lightest load covered by W3, I/I_hat (the paper's "
+        'I = 0.36, I_hat = 0.71)'),
+    'mixsyn_inertia_ratio_max': (
+        0.71 / 0.2, 1.0, 100.0, '', "Heaviest load covered by W3, I/I_hat (the paper's "
+        'I = 0.71, I_hat = 0.2)'),
+}
+MIXSYN_DEFAULTS = {name: spec[0] for name, spec in MIXSYN_PARAMETERS.items()}
 
 # Coefficients are recomputed when dt differs from the design sample period by more than this.
 _DT_REL_TOLERANCE = 0.01
@@ -88,6 +129,31 @@ def _flag(value):
     return value
 
 
+def _mixsyn_setting(name, value):
+    """Return value as float if it is within MIXSYN_PARAMETERS[name]'s range, else raise."""
+    _, low, high, unit, _ = MIXSYN_PARAMETERS[name]
+    unit = f' {unit}' if unit else ''
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+            low <= value <= high):
+        raise ControllerConfigError(
+            f'{name} must be a number in [{low:g}, {high:g}]{unit}, got {value!r}')
+    return float(value)
+
+
+def mixsyn_settings(given):
+    """
+    Return all mixsyn_* settings: those given (validated, ControllerConfigError), else defaults.
+
+    Unknown names are refused.
+    """
+    unknown = [name for name in given if name not in MIXSYN_PARAMETERS]
+    if unknown:
+        raise ControllerConfigError(
+            f'unknown mixsyn setting(s) {unknown}; allowed: {", ".join(MIXSYN_PARAMETERS)}')
+    return {name: _mixsyn_setting(name, given.get(name, default))
+            for name, default in MIXSYN_DEFAULTS.items()}
+
+
 _SETTINGS = {
     'controller_type': _controller_type,
     'inertia_estimate': lambda v: require_positive('inertia_estimate', v, ' kg m^2'),
@@ -97,6 +163,7 @@ _SETTINGS = {
     'acceleration_feedforward': _flag,
     'torque_limit': lambda v: require_positive('torque_limit', v, ' N m'),
     'sample_period': lambda v: require_positive('sample_period', v, ' s'),
+    **{name: functools.partial(_mixsyn_setting, name) for name in MIXSYN_PARAMETERS},
 }
 
 
@@ -188,12 +255,27 @@ class JointController:
     state for the last error (as if that error had been held constant), so the first torque is
     the lead's DC response plus its reaction to the change of error since the last sample; 'pd'
     has no state.  ``reset()`` clears the integral, the lead state and the last output.
+
+    mixsyn (``synthesis``, issue 13): tau = ff I_hat gamma_ddot_des + K(z) e, K the synthesized
+    controller run by ``MixsynLaw`` (Tustin, anti-windup by back-calculation on its integrator
+    mode).  It uses the error only (its derivative action is inside K), not the measured
+    velocity.  The design is made when the law is selected or, while it is active, when
+    inertia_estimate, sample_period or a mixsyn_* setting changes (cached by settings); a
+    refused design (``synthesis.MixsynDesignError``) leaves the controller as it was.
+    Switching to 'mixsyn' (or a new mixsyn design) is bumpless like 'pid': its stable modes
+    take their steady state for the last error and its integrator makes the first output
+    equal the last torque (within +/- torque_limit).
     """
 
     def __init__(self, controller_type='pid', inertia_estimate=0.71, pd_pole=DEFAULT_PD_POLE,
                  pid_pole=DEFAULT_PID_POLE, omega_a=DEFAULT_OMEGA_A,
-                 acceleration_feedforward=True, torque_limit=40.0, sample_period=0.002):
-        """Validate the settings (ControllerConfigError names any bad one) and reset the state."""
+                 acceleration_feedforward=True, torque_limit=40.0, sample_period=0.002,
+                 **mixsyn_weights):
+        """
+        Validate the settings (ControllerConfigError names any bad one) and reset the state.
+
+        mixsyn_weights: the ``mixsyn_*`` settings (MIXSYN_PARAMETERS), defaults elsewhere.
+        """
         given = {
             'controller_type': controller_type,
             'inertia_estimate': inertia_estimate,
@@ -203,8 +285,10 @@ class JointController:
             'acceleration_feedforward': acceleration_feedforward,
             'torque_limit': torque_limit,
             'sample_period': sample_period,
+            **mixsyn_settings(mixsyn_weights),
         }
         self._settings = {name: _SETTINGS[name](value) for name, value in given.items()}
+        self._mixsyn = self._mixsyn_law(self._settings, None)
         self._apply_settings()
         self.reset()
 
@@ -217,7 +301,7 @@ class JointController:
 
     @property
     def controller_type(self):
-        """Return the active law: 'pd', 'pid' or 'hinf'."""
+        """Return the active law: 'pd', 'pid', 'hinf' or 'mixsyn'."""
         return self._settings['controller_type']
 
     @property
@@ -242,16 +326,44 @@ class JointController:
                     f'unknown controller setting {name!r}; allowed: {", ".join(_SETTINGS)}')
         validated = {name: _SETTINGS[name](value) for name, value in changes.items()}
         previous_type = self._settings['controller_type']
+        previous_law = self._mixsyn
+        law = self._mixsyn_law({**self._settings, **validated}, previous_law)  # may refuse
         self._settings.update(validated)
+        self._mixsyn = law
         self._apply_settings()
         new_type = self._settings['controller_type']
-        if new_type != previous_type:
+        if new_type != previous_type or (new_type == 'mixsyn' and law is not previous_law):
             self._switch_to(new_type)
         self._integral = _clamp(self._integral, self._torque_limit)
         self._lead_w = _clamp(self._lead_w, self._lead_w_limit)
 
+    @staticmethod
+    def _mixsyn_law(settings, current):
+        """
+        Return the MixsynLaw these settings need (None unless mixsyn is selected).
+
+        current is kept when its design is the one these settings give (the design is cached
+        by its settings).  Imports ``synthesis`` (numpy, python-control) on first use.
+        """
+        if settings['controller_type'] != 'mixsyn':
+            return None
+        from dualjoint_ros.core.synthesis import mixsyn_design
+        design = mixsyn_design(
+            settings['inertia_estimate'], settings['sample_period'],
+            **{name: settings[name] for name in MIXSYN_PARAMETERS})
+        if current is not None and current.design is design:
+            return current
+        return MixsynLaw(design, settings['sample_period'])
+
+    @property
+    def mixsyn(self):
+        """Return the active MixsynLaw (None unless controller_type is 'mixsyn')."""
+        return self._mixsyn
+
     def reset(self):
         """Clear the integral, the lead state and the last output (watchdog recovery)."""
+        if self._mixsyn is not None:
+            self._mixsyn.reset()
         self._integral = 0.0
         self._lead_w = 0.0
         self._lead_e = 0.0
@@ -293,6 +405,10 @@ class JointController:
         if new_type == 'hinf':
             self._lead_w = error
             self._lead_e = error
+        if new_type == 'mixsyn':
+            feedforward = self._inertia * self._feedforward * self._last_acceleration
+            self._mixsyn.initialise(error, self._last_output.torque - feedforward,
+                                    self._design_dt, self._torque_limit)
 
     def lead_coefficients(self, dt):
         """Return (alpha, beta) of the Tustin low-pass used at this dt (design or cached)."""
@@ -329,7 +445,16 @@ class JointController:
         kind = self._settings['controller_type']
         integral = self._integral
         lead_w = self._lead_w
-        if kind == 'hinf':
+        mixsyn_state = None
+        if kind == 'mixsyn':
+            law = self._mixsyn
+            feedforward = self._inertia * self._feedforward * acceleration
+            torque = feedforward + law.output(error, dt)
+            excess = _clamp(torque, limit) - torque
+            mixsyn_state = law.next_state(error, excess, dt, limit, hold_integral)
+            if not all(math.isfinite(x) for x in mixsyn_state):
+                return self._last_output
+        elif kind == 'hinf':
             alpha, beta = self.lead_coefficients(dt)
             lead_w = _clamp(alpha * lead_w + beta * (error + self._lead_e), self._lead_w_limit)
             torque = (self._inertia * self._feedforward * acceleration
@@ -347,12 +472,164 @@ class JointController:
             return self._last_output
         self._integral = integral
         self._lead_w = lead_w
+        if mixsyn_state is not None:
+            self._mixsyn.state = mixsyn_state
         self._lead_e = error
         self._last_error = error
         self._last_error_dot = error_dot
         self._last_acceleration = acceleration
         self._last_output = ControlOutput(_clamp(torque, limit), error, saturated)
         return self._last_output
+
+
+# ---------------------------------------------------------------------------------------------
+# mixsyn: a state-space difference equation (plain scalar Python)
+
+
+def _solve(matrix, vectors):
+    """Return matrix^-1 applied to each column in vectors (Gauss-Jordan, partial pivoting)."""
+    n = len(matrix)
+    rows = [list(matrix[i]) + [v[i] for v in vectors] for i in range(n)]
+    for col in range(n):
+        pivot = max(range(col, n), key=lambda r: abs(rows[r][col]))
+        if rows[pivot][col] == 0.0:
+            raise ControllerConfigError('mixsyn: singular matrix in the discretisation')
+        rows[col], rows[pivot] = rows[pivot], rows[col]
+        scale = rows[col][col]
+        rows[col] = [x / scale for x in rows[col]]
+        for r in range(n):
+            if r != col and rows[r][col] != 0.0:
+                factor = rows[r][col]
+                rows[r] = [x - factor * y for x, y in zip(rows[r], rows[col], strict=True)]
+    return [[rows[i][n + k] for i in range(n)] for k in range(len(vectors))]
+
+
+def tustin(a, b, c, d, dt):
+    """
+    Return (Ad, Bd, Cd, Dd) of the bilinear (Tustin) discretisation of (A, B, C, D) at dt.
+
+    With M = I - (dt/2) A: Ad = M^-1 (I + (dt/2) A), Bd = M^-1 B dt, Cd = C M^-1,
+    Dd = D + (dt/2) C M^-1 B (scipy's cont2discrete 'bilinear' realization).  Plain Python,
+    so a sample with an unusual dt can be served without numpy.
+    """
+    n = len(b)
+    h = 0.5 * dt
+    m = [[(1.0 if i == j else 0.0) - h * a[i][j] for j in range(n)] for i in range(n)]
+    p = [[(1.0 if i == j else 0.0) + h * a[i][j] for i in range(n)] for j in range(n)]
+    columns = _solve(m, p + [list(b)])  # M^-1 (I + hA) by columns, then M^-1 B
+    ad = tuple(tuple(columns[j][i] for j in range(n)) for i in range(n))
+    m_inv_b = columns[n]
+    m_transposed = [[m[j][i] for j in range(n)] for i in range(n)]
+    cd = tuple(_solve(m_transposed, [list(c)])[0])  # C M^-1 = (M^-T C^T)^T
+    bd = tuple(x * dt for x in m_inv_b)
+    dd = d + h * sum(ci * bi for ci, bi in zip(c, m_inv_b, strict=True))
+    return ad, bd, cd, dd
+
+
+class MixsynLaw:
+    """
+    The mixsyn controller as x_k+1 = Ad x_k + Bd e_k, u_k = Cd x_k + Dd e_k, with anti-windup.
+
+    Built from a ``synthesis.MixsynDesign``: a continuous controller in real modal form whose
+    mode ``integrator_index`` is an integrator decoupled from the others.  Tustin at the
+    design's sample period (coefficients computed once); a sample whose dt differs by more
+    than 1 % uses coefficients recomputed in plain Python for that dt (one cached entry).
+
+    Anti-windup: the Hanus conditioned ('observer') form.  The states are driven by the
+    realisable error e_r = e + (u_sat - u) / Dd, the error for which the controller's own output
+    would have been the saturated torque: x_k+1 = Ad x_k + Bd e_r, so they stay consistent with
+    the torque applied (unsaturated, e_r = e and the law is the linear K(z)).  While saturated
+    the controller runs on Ad - Bd Cd / Dd, whose eigenvalues are the Tustin images of K's
+    zeros: ``synthesis`` refuses a design whose K has a zero in the closed right half-plane or
+    no feedthrough, so this is stable.  Back-calculation on the integrator mode alone
+    (x_i += (u_sat - u) / Cd_i, tried first) was rejected: the excess comes mostly from K's
+    large feedthrough (Dd about 820 N m/rad), and writing it into the slow integrator drove a
+    0.1 rad step at 40 N m to -1.59 rad before it recovered.  The integrator's torque
+    Cd_i x_i is also kept within +/- torque_limit, and frozen while the applied torque is not
+    followed (``hold_integral``), as the PID integral.
+    """
+
+    __slots__ = ('design', 'state', '_design_dt', '_design_coefficients', '_cached_dt',
+                 '_cached_coefficients', '_index')
+
+    def __init__(self, design, sample_period):
+        """Discretise the design at sample_period; start with a zero state."""
+        self.design = design
+        self._index = design.integrator_index
+        self._design_dt = sample_period
+        self._design_coefficients = tustin(design.a, design.b, design.c, design.d,
+                                           sample_period)
+        self._cached_dt = None
+        self._cached_coefficients = None
+        if self._design_coefficients[2][self._index] == 0.0 or self._design_coefficients[3] == 0.0:
+            raise ControllerConfigError(
+                'mixsyn: the integrator is not observable in u, or K has no feedthrough')
+        self.reset()
+
+    def reset(self):
+        """Zero the controller state."""
+        self.state = [0.0] * len(self.design.b)
+
+    @property
+    def integral(self):
+        """Return the integrator mode's torque Cd_i x_i (N m) at the design period."""
+        return self._design_coefficients[2][self._index] * self.state[self._index]
+
+    def coefficients(self, dt):
+        """Return (Ad, Bd, Cd, Dd) for this dt (design, or recomputed and cached)."""
+        if abs(dt - self._design_dt) <= _DT_REL_TOLERANCE * self._design_dt:
+            return self._design_coefficients
+        cached = self._cached_dt
+        if cached is None or abs(dt - cached) > _DT_REL_TOLERANCE * cached:
+            d = self.design
+            self._cached_coefficients = tustin(d.a, d.b, d.c, d.d, dt)
+            self._cached_dt = dt
+        return self._cached_coefficients
+
+    def output(self, error, dt):
+        """Return u = Cd x + Dd e (N m) for the current state."""
+        _, _, cd, dd = self.coefficients(dt)
+        return sum(ci * xi for ci, xi in zip(cd, self.state, strict=True)) + dd * error
+
+    def next_state(self, error, excess, dt, limit, hold_integral):
+        """
+        Return the next state (a new list) after output u with u_sat - u = excess.
+
+        The state is not changed here: the caller commits it once every value is finite.
+        """
+        ad, bd, cd, dd = self.coefficients(dt)
+        x = self.state
+        realisable = error + excess / dd
+        new = [sum(aij * xj for aij, xj in zip(row, x, strict=True)) + bi * realisable
+               for row, bi in zip(ad, bd, strict=True)]
+        i = self._index
+        if hold_integral:
+            new[i] = x[i]
+        else:
+            c_i = cd[i]
+            new[i] = _clamp(new[i] * c_i, limit) / c_i
+        return new
+
+    def initialise(self, error, torque, dt, limit):
+        """
+        Set the state for a bumpless start: steady stable modes, u = torque for this error.
+
+        The stable modes take their steady state for the error held constant, x = (I - Ad)^-1
+        Bd e; the integrator then makes Cd x + Dd e equal torque (its share within +/- limit).
+        """
+        ad, bd, cd, dd = self.coefficients(dt)
+        i = self._index
+        others = [j for j in range(len(bd)) if j != i]
+        state = [0.0] * len(bd)
+        if others:
+            matrix = [[(1.0 if r == c else 0.0) - ad[r][c] for c in others] for r in others]
+            steady = _solve(matrix, [[bd[r] * error for r in others]])[0]
+            for j, value in zip(others, steady, strict=True):
+                state[j] = value
+        rest = sum(cd[j] * state[j] for j in others) + dd * error
+        state[i] = _clamp(torque - rest, limit) / cd[i]
+        if all(math.isfinite(x) for x in state):
+            self.state = state
 
 
 class AppliedTorqueMonitor:

@@ -32,6 +32,7 @@ from dualjoint_ros.core.control_law import (
     pd_gains,
     pid_gains,
 )
+from dualjoint_ros.core.synthesis import mixsyn_design
 
 I_HAT = 0.71
 OMEGA = np.logspace(-3.0, 5.0, 20001)
@@ -210,7 +211,7 @@ def test_design_functions_reject_bad_parameters(call, match):
 # Discrete controller versus the continuous designs
 
 
-def _continuous_step_closed_loop(kind):
+def _continuous_step_closed_loop(kind, dt=1e-4):
     """Return the continuous transfer function from a gamma_des step to gamma (I = I_hat)."""
     plant = plant_model(I_HAT)
     if kind == 'pd':
@@ -221,6 +222,8 @@ def _continuous_step_closed_loop(kind):
         k_p, _, k_i = pid_gains(DEFAULT_PID_POLE)
         return control.feedback(plant, pid_design(I_HAT)) * control.tf(
             [I_HAT * k_p, I_HAT * k_i], [1.0, 0.0])
+    if kind == 'mixsyn':
+        return control.feedback(mixsyn_design(I_HAT, dt).controller() * plant, 1)
     return control.feedback(hinf_lead_design(I_HAT) * plant, 1)
 
 
@@ -231,7 +234,7 @@ def test_discrete_step_response_matches_the_continuous_design(kind):
     angles, _ = _simulate(controller, I_HAT, lambda t: (amplitude, 0.0, 0.0), dt, steps)
     t = np.arange(steps) * dt
     expected = control.forced_response(
-        _continuous_step_closed_loop(kind), t, np.full(steps, amplitude)).outputs
+        _continuous_step_closed_loop(kind, dt), t, np.full(steps, amplitude)).outputs
     # Measured: 1.4e-5 (pd), 1.8e-5 (pid), 5.2e-5 rad (hinf); tolerance 1e-3 of the step.
     assert np.max(np.abs(angles - expected)) < 1e-3 * amplitude
 
@@ -551,7 +554,7 @@ def test_reset_clears_integral_lead_and_last_output():
 
 
 @pytest.mark.parametrize('setting, value, match', [
-    ('controller_type', 'lqr', r"controller_type must be one of \('pd', 'pid', 'hinf'\)"),
+    ('controller_type', 'lqr', r"controller_type must be one of \('pd', 'pid', 'hinf', 'mixsyn'\)"),
     ('inertia_estimate', 0.0, 'inertia_estimate must be > 0 kg m'),
     ('inertia_estimate', 'heavy', 'inertia_estimate must be a number'),
     ('pd_pole', -1.0, 'pd_pole must be > 0 rad/s'),
