@@ -42,7 +42,7 @@ sensor_fusion:
 
 joint_controller:
   ros__parameters:
-    controller_type: pid               # pd | pid | hinf
+    controller_type: pid               # pd | pid | hinf | mixsyn
     inertia_estimate: 0.71             # kg m^2
     pd.pole: 7.5                       # rad/s
     pid.pole: 5.0                      # rad/s
@@ -50,6 +50,15 @@ joint_controller:
     acceleration_feedforward: true
     torque_limit: 40.0                 # N m
     anti_windup.torque_tolerance: 2.0  # N m
+    mixsyn.bandwidth: 10.0             # rad/s (weights: docs/design/mixsyn.md)
+    mixsyn.peak_sensitivity: 2.0
+    mixsyn.dc_sensitivity: 0.001
+    mixsyn.effort_weight: 0.001        # rad/(N m)
+    mixsyn.disturbance_weight: 0.3
+    mixsyn.actuator_hz: 50.0           # Hz
+    mixsyn.uncertainty_corner_hz: 20.0  # Hz
+    mixsyn.inertia_ratio_min: 0.507042  # I/I_hat = 0.36/0.71
+    mixsyn.inertia_ratio_max: 3.55     # I/I_hat = 0.71/0.2
     input_timeout: 0.05
 
 force_allocator:

@@ -179,7 +179,7 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
              geometry=None, seed=1, initial_angle=None, velocity_method=DEFAULT_VELOCITY_METHOD,
              velocity_cutoff_hz=DEFAULT_VELOCITY_CUTOFF_HZ, failed_actuator='none',
              fault_auto_detect=True, health_options=None, plant_options=None,
-             error_bound=DEFAULT_ERROR_BOUND, anti_windup_tolerance=2.0):
+             error_bound=DEFAULT_ERROR_BOUND, anti_windup_tolerance=2.0, mixsyn_options=None):
     """
     Run the closed loop for ``duration`` s and return the ClosedLoopRun.
 
@@ -195,7 +195,8 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
     force_model, max_substep, noise...).  Samples t_k = k period for k = 1 .. floor(duration /
     period); see the module docstring for the order and the divergence rule (error_bound in
     rad).  Settings are validated by the core objects, whose typed ValueErrors name the bad
-    one; ClosedLoopError for simulate's own arguments.
+    one; ClosedLoopError for simulate's own arguments.  mixsyn_options: the mixsyn_* weight
+    settings of JointController (controller_type 'mixsyn'; defaults MIXSYN_DEFAULTS).
     """
     sample_reference = getattr(reference, 'sample', None)
     if not callable(sample_reference):
@@ -225,7 +226,7 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
     controller = JointController(
         controller_type=controller_type, inertia_estimate=inertia_estimate, pd_pole=pd_pole,
         pid_pole=pid_pole, omega_a=omega_a, acceleration_feedforward=acceleration_feedforward,
-        torque_limit=torque_limit, sample_period=period)
+        torque_limit=torque_limit, sample_period=period, **dict(mixsyn_options or {}))
     applied = AppliedTorqueMonitor(anti_windup_tolerance)
     j_mid = geometry.jacobian(0.5 * geometry.psi)
     allocate(j_mid[0], j_mid[1], 0.5 * geometry.psi, 0.0, mode, force_limit, blend_weight,

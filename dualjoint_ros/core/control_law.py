@@ -60,17 +60,17 @@ LEAD_STATE_TORQUE_MULTIPLE = 9.0
 # parameters are made from this table, so their ranges are the ones the core accepts.
 MIXSYN_PARAMETERS = {
     'mixsyn_bandwidth': (
-        10.0, 1.0, 50.0, 'rad/s', 'W1 corner omega_b: |S| is asked below 1 under it (the loop '
+        10.0, 1.0, 50.0, 'rad/s', 'W1 corner omega_b: abs(S) is asked below 1 under it (the loop '
         'crosses over near 1.7 omega_b)'),
     'mixsyn_peak_sensitivity': (
-        2.0, 1.1, 10.0, '', 'W1 high-frequency level 1/M: bound M on the peak |S|'),
+        2.0, 1.1, 10.0, '', 'W1 high-frequency level 1/M: bound M on the peak abs(S)'),
     'mixsyn_dc_sensitivity': (
         1e-3, 1e-5, 0.1, '', 'W1 low-frequency level A: its pole at -A omega_b becomes the '
         'integrator after synthesis'),
     'mixsyn_effort_weight': (
         1e-3, 1e-6, 0.1, 'rad/(N m)', 'W2: weight on the torque K S'),
     'mixsyn_disturbance_weight': (
-        0.01, 1e-3, 1.0, '', 'Input torque disturbance weight, times I_hat omega_b^2: forces '
+        0.3, 1e-3, 1.0, '', 'Input torque disturbance weight, times I_hat omega_b^2: forces '
         'integral action (W1 S G)'),
     'mixsyn_actuator_hz': (
         50.0, 10.0, 1000.0, 'Hz', 'Nominal actuator force lag of the design plant (50 Hz: '
@@ -257,8 +257,8 @@ class JointController:
     has no state.  ``reset()`` clears the integral, the lead state and the last output.
 
     mixsyn (``synthesis``, issue 13): tau = ff I_hat gamma_ddot_des + K(z) e, K the synthesized
-    controller run by ``MixsynLaw`` (Tustin, anti-windup by back-calculation on its integrator
-    mode).  It uses the error only (its derivative action is inside K), not the measured
+    controller run by ``MixsynLaw`` (Tustin, anti-windup by conditional integration of its
+    integrator mode).  It uses the error only (its derivative action is inside K), not the measured
     velocity.  The design is made when the law is selected or, while it is active, when
     inertia_estimate, sample_period or a mixsyn_* setting changes (cached by settings); a
     refused design (``synthesis.MixsynDesignError``) leaves the controller as it was.
@@ -528,25 +528,28 @@ def tustin(a, b, c, d, dt):
 
 class MixsynLaw:
     """
-    The mixsyn controller as x_k+1 = Ad x_k + Bd e_k, u_k = Cd x_k + Dd e_k, with anti-windup.
+    The mixsyn controller: x_k+1 = Ad x_k + Bd e_k, u_k = Cd x_k + Dd e_k, with anti-windup.
 
     Built from a ``synthesis.MixsynDesign``: a continuous controller in real modal form whose
     mode ``integrator_index`` is an integrator decoupled from the others.  Tustin at the
     design's sample period (coefficients computed once); a sample whose dt differs by more
     than 1 % uses coefficients recomputed in plain Python for that dt (one cached entry).
 
-    Anti-windup: the Hanus conditioned ('observer') form.  The states are driven by the
-    realisable error e_r = e + (u_sat - u) / Dd, the error for which the controller's own output
-    would have been the saturated torque: x_k+1 = Ad x_k + Bd e_r, so they stay consistent with
-    the torque applied (unsaturated, e_r = e and the law is the linear K(z)).  While saturated
-    the controller runs on Ad - Bd Cd / Dd, whose eigenvalues are the Tustin images of K's
-    zeros: ``synthesis`` refuses a design whose K has a zero in the closed right half-plane or
-    no feedthrough, so this is stable.  Back-calculation on the integrator mode alone
-    (x_i += (u_sat - u) / Cd_i, tried first) was rejected: the excess comes mostly from K's
-    large feedthrough (Dd about 820 N m/rad), and writing it into the slow integrator drove a
-    0.1 rad step at 40 N m to -1.59 rad before it recovered.  The integrator's torque
-    Cd_i x_i is also kept within +/- torque_limit, and frozen while the applied torque is not
-    followed (``hold_integral``), as the PID integral.
+    Anti-windup: conditional integration of the integrator mode, the rule the PID uses: while
+    the torque is saturated, the integrator is frozen on a sample where its change would push
+    the torque further into the limit; the stable modes run on (a bounded error keeps them
+    bounded: they cannot wind up).  The integrator's torque Cd_i x_i is kept within
+    +/- torque_limit, and the integrator is frozen while the applied torque is not followed
+    (``hold_integral``), as the PID integral.  The states then stay those of the linear law
+    for the errors actually seen, except the integrator, which holds what the limit allowed.
+    Measured on the exact double integrator, 0.3 rad step (linear: 23 % overshoot, 2 % band
+    reached at 1.01 s): at 10 N m this rule gives 19 % and 1.24 s, the integrator clamp alone
+    29 % and 1.24 s.  Two state-feedback forms were tried and rejected: the Hanus conditioned
+    ('observer') form, states driven by the realisable error e + (u_sat - u) / Dd, gave 58 %
+    (its saturated dynamics are K's zeros, -2.6 +/- 2.4j rad/s, slower than the loop);
+    back-calculation into the integrator, x_i += (u_sat - u) / Cd_i, writes the excess of K's
+    large feedthrough (Dd about 800 N m/rad) into the slow integrator and drove a 0.1 rad step
+    at 40 N m to -1.6 rad on an earlier design.
     """
 
     __slots__ = ('design', 'state', '_design_dt', '_design_coefficients', '_cached_dt',
@@ -593,20 +596,20 @@ class MixsynLaw:
 
     def next_state(self, error, excess, dt, limit, hold_integral):
         """
-        Return the next state (a new list) after output u with u_sat - u = excess.
+        Return the next state (a new list); excess = u_sat - u of this sample (0 unsaturated).
 
         The state is not changed here: the caller commits it once every value is finite.
         """
-        ad, bd, cd, dd = self.coefficients(dt)
+        ad, bd, cd, _ = self.coefficients(dt)
         x = self.state
-        realisable = error + excess / dd
-        new = [sum(aij * xj for aij, xj in zip(row, x, strict=True)) + bi * realisable
+        new = [sum(aij * xj for aij, xj in zip(row, x, strict=True)) + bi * error
                for row, bi in zip(ad, bd, strict=True)]
         i = self._index
-        if hold_integral:
+        c_i = cd[i]
+        deepens = excess != 0.0 and (new[i] - x[i]) * c_i * excess < 0.0
+        if hold_integral or deepens:
             new[i] = x[i]
         else:
-            c_i = cd[i]
             new[i] = _clamp(new[i] * c_i, limit) / c_i
         return new
 

@@ -70,7 +70,7 @@ REDUCTION_TOLERANCE = 1e-3
 """Largest relative change of K(jw) up to the Nyquist frequency that a reduction may cause."""
 
 _AXIS_TOLERANCE = 1e-9  # |Re p| below this (relative to max(1, |p|)) counts as on the jw axis
-_GAMMA_MAX = 1e3
+_GAMMA_MAX = 10.0  # a larger gamma: the weights are missed more than 10-fold; refused
 
 
 class MixsynDesignError(ControllerConfigError):
@@ -145,7 +145,14 @@ def design_weights(inertia_estimate, **weights):
       level covers unmodelled dynamics beyond (the test checks the cover on a grid).
     - Wd = ``mixsyn_disturbance_weight`` I_hat omega_b^2: weights a torque disturbance at the
       plant input, so the cost holds W1 S G Wd: a torque of I_hat omega_b^2 per rad, the
-      torque of a PD-like loop at the bandwidth, scaled by the setting.
+      torque of a PD-like loop at the bandwidth, scaled by the setting.  It sets how fast the
+      integral action rejects a torque disturbance (friction, the feedforward's
+      (I - I_hat) gamma_ddot_des) and, as for the PID, how much loop-gain decrease (heavier
+      load) the loop tolerates.  Default 0.3: of 0.01, 0.03, 0.1, 0.3 (scanned with
+      closed_loop.simulate at omega_b = 10 rad/s) the one with the lowest worst-case RMS over
+      I / I_hat in [0.1, 3.55] that keeps ||W3 T|| below 1 (0.95: robust stability over W3's
+      cover by the small-gain theorem); the slowest closed-loop poles are then near the
+      controller zeros at -2.6 +/- 2.4j rad/s (0.01 gave -0.57 +/- 0.56j, too slow).
     - G0: see the module docstring; f_a = ``mixsyn_actuator_hz`` (default 50 Hz, the large-
       amplitude and worst case).
     """

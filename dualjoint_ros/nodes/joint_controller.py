@@ -26,6 +26,7 @@ from dualjoint_ros.core.control_law import (
     DEFAULT_PD_POLE,
     DEFAULT_PID_POLE,
     JointController,
+    MIXSYN_PARAMETERS,
 )
 from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.core.signals import EffortCommand
@@ -46,7 +47,13 @@ SETTINGS = {
     'hinf.omega_a': 'omega_a',
     'acceleration_feedforward': 'acceleration_feedforward',
     'torque_limit': 'torque_limit',
+    **{'mixsyn.' + name.removeprefix('mixsyn_'): name for name in MIXSYN_PARAMETERS},
 }
+# The mixsyn weights (issue 13), with the ranges the core accepts.
+MIXSYN_PARAMS = tuple(
+    Param('mixsyn.' + name.removeprefix('mixsyn_'), default,
+          f'mixsyn (synthesized H-infinity): {description} [estimate]', unit, low=low, high=high)
+    for name, (default, low, high, unit, description) in MIXSYN_PARAMETERS.items())
 
 
 def _controller_settings(params):
@@ -58,8 +65,9 @@ class JointControllerNode(DualJointNode):
 
     NODE_NAME = 'joint_controller'
     PARAMS = (
-        Param('controller_type', 'pid', 'Control law: PD baseline, PID of eq. (17) or '
-              'H-infinity lead of eq. (22); switching is bumpless', choices=CONTROLLER_TYPES),
+        Param('controller_type', 'pid', 'Control law: PD baseline, PID of eq. (17), '
+              'H-infinity lead of eq. (22) or synthesized mixed-sensitivity H-infinity '
+              '(mixsyn); switching is bumpless', choices=CONTROLLER_TYPES),
         Param('inertia_estimate', 0.71, 'Inertia estimate I_hat used by every law [paper]',
               'kg m^2', low=0.001, high=100.0),
         Param('pd.pole', DEFAULT_PD_POLE, 'PD baseline: double closed-loop pole at -p '
@@ -74,6 +82,7 @@ class JointControllerNode(DualJointNode):
         Param('anti_windup.torque_tolerance', 2.0, 'PID integral held while the measured '
               'joint torque (joint/state effort) misses the command by more than this + 30 % '
               'for 20 ms [estimate]', 'N m', low=0.01, high=10000.0),
+        *MIXSYN_PARAMS,
         INPUT_TIMEOUT,
     )
 

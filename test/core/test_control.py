@@ -554,7 +554,8 @@ def test_reset_clears_integral_lead_and_last_output():
 
 
 @pytest.mark.parametrize('setting, value, match', [
-    ('controller_type', 'lqr', r"controller_type must be one of \('pd', 'pid', 'hinf', 'mixsyn'\)"),
+    ('controller_type', 'lqr',
+     r"controller_type must be one of \('pd', 'pid', 'hinf', 'mixsyn'\)"),
     ('inertia_estimate', 0.0, 'inertia_estimate must be > 0 kg m'),
     ('inertia_estimate', 'heavy', 'inertia_estimate must be a number'),
     ('pd_pole', -1.0, 'pd_pole must be > 0 rad/s'),

@@ -128,6 +128,55 @@ def test_live_change_reaches_the_core_at_once(make_node):
     assert node.controller.settings['omega_a'] == 20.0
 
 
+def test_mixsyn_is_selected_live_and_a_refused_design_changes_nothing(make_node):
+    from dualjoint_ros.nodes.joint_controller import JointControllerNode
+    node = make_node(JointControllerNode)
+    result = _set(node, 'controller_type', 'mixsyn')
+    assert result.successful, result.reason
+    assert node.controller.controller_type == 'mixsyn'
+    design = node.controller.mixsyn.design
+    result = _set(node, 'mixsyn.inertia_ratio_min', 0.01)  # the synthesis' loop is unstable
+    assert not result.successful
+    assert 'mixsyn' in result.reason and 'unstable' in result.reason, result.reason
+    assert node.get_parameter('mixsyn.inertia_ratio_min').value == pytest.approx(0.36 / 0.71)
+    assert node.controller.mixsyn.design is design
+    assert _set(node, 'mixsyn.bandwidth', 12.0).successful
+    assert node.controller.mixsyn.design is not design
+    assert node.controller.settings['mixsyn_bandwidth'] == 12.0
+
+
+def test_mixsyn_through_the_parameter_service(make_node, probe):
+    """`ros2 param set /joint_controller controller_type mixsyn`: the service path, spinning."""
+    import threading
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    from dualjoint_ros.nodes.joint_controller import JointControllerNode
+    node = make_node(JointControllerNode)
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin():
+        while spinning.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        result, = probe.set_parameters('joint_controller', {'controller_type': 'mixsyn'})
+        assert result.successful, result.reason
+        assert probe.get_parameters('joint_controller', ['controller_type']) == {
+            'controller_type': 'mixsyn'}
+        result, = probe.set_parameters('joint_controller', {'mixsyn.inertia_ratio_min': 0.01})
+        assert not result.successful and 'unstable' in result.reason
+    finally:
+        spinning.clear()
+        thread.join(5)
+        executor.shutdown()
+    assert node.controller.controller_type == 'mixsyn'
+
+
 def test_allocator_checks_the_mode_with_the_core(make_node):
     from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
     node = make_node(ForceAllocatorNode)
