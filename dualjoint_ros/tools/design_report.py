@@ -1,12 +1,15 @@
 """
-Controller design report: margins of the PD, PID and H-infinity designs, Figure 4, robustness.
+Controller design report: margins of the four designs, Figure 4, |T| and |KS|, robustness.
 
 ``python -m dualjoint_ros.tools.design_report --output-dir DIR`` (or ``ros2 run dualjoint_ros
 design_report``) writes DIR/design_report.md (a table of gain and phase margins, crossover, peak
-|S| and ||S W||_inf for each design, without and with a first-order actuator lag; the
-robustness sweep over the true inertia) and two figures: DIR/sensitivity.png (|S(jw)| of the
-three designs and 1/|W|, the paper's Figure 4) and DIR/robustness.png (phase margin and
-simulated tracking RMS against I / I_hat).  The sweep's linear part uses ``loop_margins`` with
+|S|, ||S W||_inf, peak |T| and the mixsyn gamma for each design, without and with a first-order
+actuator lag; the robustness sweep over the true inertia) and three figures:
+DIR/sensitivity.png (|S(jw)| of the designs and 1/|W|, the paper's Figure 4),
+DIR/complementary.png (|T| and |K S| of the designs) and DIR/robustness.png (phase margin and
+simulated tracking RMS against I / I_hat).  The mixsyn design (issue 13) is
+``synthesis.mixsyn_design`` with its default weights.  The sweep's linear part uses
+``loop_margins`` with
 G = 1 / (I s^2) and the actuator lag; its nonlinear part runs ``closed_loop.simulate`` (the
 nodes' chain in process) at a few inertias, about 10 s in all: ``--skip-simulation`` leaves
 it out.  The report is a list of sections, one function each (``report_sections``).  No rclpy.
@@ -17,6 +20,7 @@ import math
 from pathlib import Path
 import sys
 
+import control
 import numpy as np
 
 from dualjoint_ros.core.closed_loop import simulate
@@ -34,9 +38,11 @@ from dualjoint_ros.core.control_law import (
     DEFAULT_PD_POLE,
     DEFAULT_PID_POLE,
 )
+from dualjoint_ros.core.synthesis import mixsyn_design
 from dualjoint_ros.core.trajectory import ReferenceProfile
 
 __all__ = [
+    'COMPLEMENTARY_FIGURE_NAME',
     'CONTROLLER_TYPES',
     'DesignReportError',
     'FIGURE_NAME',
@@ -46,6 +52,7 @@ __all__ = [
     'SIMULATION_RATIOS',
     'SWEEP_RATIOS',
     'build_parser',
+    'complementary_figure',
     'design_table',
     'designs',
     'main',
@@ -66,8 +73,11 @@ __all__ = [
 REPORT_NAME = 'design_report.md'
 FIGURE_NAME = 'sensitivity.png'
 ROBUSTNESS_FIGURE_NAME = 'robustness.png'
+COMPLEMENTARY_FIGURE_NAME = 'complementary.png'
 # Report name of each design -> JointController controller_type.
-CONTROLLER_TYPES = {'PD': 'pd', 'PID': 'pid', 'H-infinity': 'hinf'}
+CONTROLLER_TYPES = {'PD': 'pd', 'PID': 'pid', 'H-infinity': 'hinf', 'mixsyn': 'mixsyn'}
+_COLOURS = ('tab:blue', 'tab:orange', 'tab:green', 'tab:red')
+MIXSYN_PERIOD = 0.002  # s: the loop period the mixsyn design is made for (500 Hz)
 # True inertia over its estimate: the linear sweep (log grid) and the simulated points.
 SWEEP_RATIOS = tuple(float(r) for r in np.logspace(-1.0, 1.0, 41))
 SIMULATION_RATIOS = (0.1, 0.3, 1.0, 3.0, 10.0)
@@ -95,17 +105,30 @@ _COLUMNS = (
     ('crossover_rad_s', 'crossover (rad/s)', '.3f'),
     ('peak_sensitivity', 'peak abs(S)', '.4f'),
     ('weighted_sensitivity_norm', 'norm(S W)_inf', '.5f'),
+    ('peak_complementary', 'peak abs(T)', '.4f'),
+    ('gamma', 'gamma (mixsyn)', '.4f'),
 )
 
 
 def designs(inertia_estimate=0.71, pd_pole=DEFAULT_PD_POLE, pid_pole=DEFAULT_PID_POLE,
             omega_a=DEFAULT_OMEGA_A):
-    """Return {'PD': C, 'PID': C, 'H-infinity': C}: the three controllers (eqs. 17, 22)."""
+    """
+    Return {'PD': C, 'PID': C, 'H-infinity': C, 'mixsyn': C}: the four controllers.
+
+    Eqs. (17) and (22), and the synthesized mixsyn controller (default weights, designed for
+    a 500 Hz loop) as a transfer function.
+    """
     return {
         'PD': pd_design(inertia_estimate, pd_pole),
         'PID': pid_design(inertia_estimate, pid_pole),
         'H-infinity': hinf_lead_design(inertia_estimate, omega_a),
+        'mixsyn': mixsyn_controller(inertia_estimate),
     }
+
+
+def mixsyn_controller(inertia_estimate=0.71):
+    """Return the mixsyn controller K(s) (default weights) as a python-control tf."""
+    return control.tf(mixsyn_design(inertia_estimate, MIXSYN_PERIOD).controller())
 
 
 def design_table(inertia_estimate=0.71, pd_pole=DEFAULT_PD_POLE, pid_pole=DEFAULT_PID_POLE,
@@ -115,7 +138,9 @@ def design_table(inertia_estimate=0.71, pd_pole=DEFAULT_PD_POLE, pid_pole=DEFAUL
 
     The plant is G = 1 / (I s^2) with I = ``inertia`` (default: the estimate, the nominal
     design case); ||S W||_inf uses the H-infinity weight of eq. (20) for every design.  Rows come
-    in the order PD, PID, H-infinity, each without and then with the actuator lag.
+    in the order PD, PID, H-infinity, mixsyn, each without and then with the actuator lag.
+    Besides loop_margins: 'peak_complementary' (max |T| = |L / (1 + L)| on the grid) and
+    'gamma' (the H-infinity norm the mixsyn synthesis achieved; None for the other designs).
     """
     plant = plant_model(inertia_estimate if inertia is None else inertia)
     weight = hinf_weight(omega_a)
@@ -126,8 +151,18 @@ def design_table(inertia_estimate=0.71, pd_pole=DEFAULT_PD_POLE, pid_pole=DEFAUL
         for label, lag_tf in (('none', None), (f'{lag_hz:g} Hz', lag)):
             row = {'controller': name, 'lag': label, 'lag_hz': None if lag_tf is None else lag_hz}
             row.update(loop_margins(controller, plant, lag_tf, weight, omega=grid))
+            loop = _response(controller * plant * (1 if lag_tf is None else lag_tf), grid)
+            row['peak_complementary'] = float(np.max(np.abs(loop / (1.0 + loop))))
+            row['gamma'] = (mixsyn_design(inertia_estimate, MIXSYN_PERIOD).gamma
+                            if name == 'mixsyn' else None)
             rows.append(row)
     return rows
+
+
+def _response(system, omega):
+    """Return the complex frequency response of a SISO system on the grid omega."""
+    return np.asarray(system(1j * np.asarray(omega), warn_infinite=False),
+                      dtype=complex).reshape(-1)
 
 
 def _format(value, spec):
@@ -147,7 +182,9 @@ def margins_section(rows):
         '',
         'Nominal plant G = 1 / (I_hat s^2).  Gain margin in dB from the python-control ratio '
         '(negative: unstable when the loop gain *decreases*); inf: no phase crossover.  '
-        'abs(S) and norm(S W)_inf on a dense log grid, W of eq. (20).',
+        'abs(S), norm(S W)_inf and abs(T) on a dense log grid, W of eq. (20).  gamma: the '
+        'H-infinity norm the mixsyn synthesis reached on its own problem (shifted plant, its '
+        'weights W1, W2, W3 and the input-disturbance channel; docs/design/mixsyn.md).',
         '',
         '| ' + ' | '.join(header) + ' |',
         '|' + '---|' * len(header),
@@ -161,7 +198,7 @@ def margins_section(rows):
 
 def sensitivity_figure(path, inertia_estimate=0.71, pd_pole=DEFAULT_PD_POLE,
                        pid_pole=DEFAULT_PID_POLE, omega_a=DEFAULT_OMEGA_A, omega=None):
-    """Write |S(jw)| of the three nominal designs and 1/|W| (dashed) to a PNG (Figure 4)."""
+    """Write |S(jw)| of the four nominal designs and 1/|W| (dashed) to a PNG (Figure 4)."""
     from matplotlib.figure import Figure  # Agg canvas, no pyplot state, no display needed
 
     omega = _PLOT_OMEGA if omega is None else omega
@@ -186,13 +223,47 @@ def sensitivity_figure(path, inertia_estimate=0.71, pd_pole=DEFAULT_PD_POLE,
     return Path(path)
 
 
-def sensitivity_section(figure_name=FIGURE_NAME):
+def complementary_figure(path, inertia_estimate=0.71, pd_pole=DEFAULT_PD_POLE,
+                         pid_pole=DEFAULT_PID_POLE, omega_a=DEFAULT_OMEGA_A, lag_hz=50.0,
+                         omega=None):
+    """Write |T(jw)| (top) and |K S(jw)| (bottom) of the four designs, with the lag, to a PNG."""
+    from matplotlib.figure import Figure  # Agg canvas, no pyplot state, no display needed
+
+    omega = _PLOT_OMEGA if omega is None else omega
+    plant = _response(plant_model(inertia_estimate) * actuator_lag(lag_hz), omega)
+    figure = Figure(figsize=(8.0, 7.0), dpi=100)
+    t_axes, ks_axes = figure.subplots(2, 1, sharex=True)
+    for (name, controller), colour in zip(designs(inertia_estimate, pd_pole, pid_pole,
+                                                  omega_a).items(), _COLOURS, strict=True):
+        k = _response(controller, omega)
+        sensitivity = 1.0 / (1.0 + k * plant)
+        t_axes.loglog(omega, np.abs(1.0 - sensitivity), color=colour, label=name)
+        ks_axes.loglog(omega, np.abs(k * sensitivity), color=colour, label=name)
+    t_axes.set_ylabel('abs(T(jw))')
+    t_axes.set_title(f'Complementary sensitivity and control sensitivity ({lag_hz:g} Hz lag)')
+    t_axes.set_ylim(1e-3, 3.0)
+    ks_axes.set_ylabel('abs(K S(jw)) (N m / rad)')
+    ks_axes.set_xlabel('frequency (rad/s)')
+    for axes in (t_axes, ks_axes):
+        axes.grid(True, which='both', alpha=0.3)
+        axes.legend(loc='lower left', fontsize='small')
+    figure.tight_layout()
+    figure.savefig(path, format='png')
+    return Path(path)
+
+
+def sensitivity_section(figure_name=FIGURE_NAME, complementary_name=COMPLEMENTARY_FIGURE_NAME,
+                        lag_hz=50.0):
     """Return the Markdown section that shows the sensitivity figure."""
     return ('## Sensitivity functions\n\n'
-            'abs(S(jw)) of the three nominal designs and 1/abs(W) (dashed).  The H-infinity '
+            'abs(S(jw)) of the four nominal designs and 1/abs(W) (dashed).  The H-infinity '
             'design has abs(S W) = 3 / omega_a^2 at every frequency, so its abs(S) is 1/abs(W) '
-            'scaled by that constant.\n\n'
-            f'![abs(S) of the three designs and 1/abs(W)]({figure_name})\n')
+            'scaled by that constant.  The mixsyn curve falls as w^3 at low frequency (its '
+            'integrator and the double integrator of the plant).\n\n'
+            f'![abs(S) of the four designs and 1/abs(W)]({figure_name})\n\n'
+            'abs(T(jw)) and abs(K S(jw)) (torque per rad of reference or noise) of the four '
+            f'designs, nominal plant with the {lag_hz:g} Hz lag:\n\n'
+            f'![abs(T) and abs(K S) of the four designs]({complementary_name})\n')
 
 
 # ---------------------------------------------------------------------------------------------
@@ -373,7 +444,7 @@ def robustness_figure(path, sweep_rows, simulation_rows=None):
 
     figure = Figure(figsize=(8.0, 7.0), dpi=100)
     margin_axes, rms_axes = figure.subplots(2, 1, sharex=True)
-    colours = dict(zip(CONTROLLER_TYPES, ('tab:blue', 'tab:orange', 'tab:green'), strict=True))
+    colours = dict(zip(CONTROLLER_TYPES, _COLOURS, strict=True))
     for name, colour in colours.items():
         rows = [r for r in sweep_rows if r['controller'] == name]
         ratios = [r['ratio'] for r in rows]
@@ -448,8 +519,10 @@ def robustness_section(sweep_rows, boundaries, simulation_rows=None, experiment_
             _bound_text(boundaries[name]['no_lag'])] + [f'{m:.2f}' for m in margins]) + ' |')
     lines += ['', f'![phase margin and simulated RMS against I / I_hat]({figure_name})', '']
     lines += _linear_findings(sweep_rows, boundaries, lag_hz)
+    lines += ['', _real_margin_text(boundaries, lag_hz)]
     if simulation_rows:
         lines += _simulation_tables(simulation_rows, experiment_rows or [], sweep_rows)
+        lines += ['', _mixsyn_verdict(simulation_rows, experiment_rows or [])]
     else:
         lines += ['', 'Nonlinear simulation skipped (--skip-simulation).']
     return '\n'.join(lines) + '\n'
@@ -495,6 +568,63 @@ def _linear_findings(sweep_rows, boundaries, lag_hz):
                     'variations in the joint\'s inertia" holds here in the direction of '
                     'heavier loads.')
     return ['Findings (linear model). ' + '  '.join(text)]
+
+
+def _symmetric_margin(bounds):
+    """Return the largest k with [1/k, k] inside the stable interval (None: beyond 1e3)."""
+    low, high = bounds
+    factors = [f for f in (None if low is None else 1.0 / low, high) if f is not None]
+    return min(factors) if factors else None
+
+
+def _real_margin_text(boundaries, lag_hz):
+    """Return the paragraph on the exact real stability margin over I / I_hat (four laws)."""
+    parts = []
+    for name, bounds in boundaries.items():
+        margin = _symmetric_margin(bounds['lag'])
+        margin_text = f'> {_BOUNDARY_SEARCH[1]:g}' if margin is None else f'{margin:.4g}'
+        parts.append(f'{name} {_bound_text(bounds["lag"])} (symmetric factor {margin_text})')
+    return ('Exact real stability margin.  The inertia enters the loop as one real gain '
+            'I_hat / I on the plant, so the structured singular value of this one real '
+            'parameter is exactly what the sweep and the bisection measure: the stable set of '
+            f'I / I_hat, with the {lag_hz:g} Hz lag, is ' + '; '.join(parts) + '.  The '
+            'symmetric factor is the largest k with every I / I_hat in [1/k, k] stable.  It '
+            'holds for the linear model only (no sampling, delay or saturation).')
+
+
+def _mixsyn_verdict(simulation_rows, experiment_rows):
+    """Return the paragraph judging mixsyn against the PID and the lead, from the numbers."""
+    from dualjoint_ros.core.control_law import MIXSYN_DEFAULTS
+
+    rows = simulation_rows + experiment_rows
+    low = MIXSYN_DEFAULTS['mixsyn_inertia_ratio_min'] * (1.0 - 1e-3)
+    high = MIXSYN_DEFAULTS['mixsyn_inertia_ratio_max'] * (1.0 + 1e-3)
+
+    def worst(name, inside):
+        chosen = [r for r in rows if r['controller'] == name
+                  and (not inside or low <= r['ratio'] <= high)]
+        return max(chosen, key=lambda r: (r['diverged'], r['rms_error_rad']))
+
+    def cell(row):
+        text = f'{1e3 * row["rms_error_rad"]:.1f} mrad at {row["ratio"]:.3g}'
+        return text + (' (diverged)' if row['diverged'] else '')
+
+    text = ['Verdict on mixsyn (simulation, as measured).']
+    for inside, label in ((True, f'the range its W3 covers, I / I_hat in '
+                                 f'[{low:.3g}, {high:.3g}]'),
+                          (False, 'every simulated I / I_hat')):
+        mix, pid, lead = (worst(name, inside) for name in ('mixsyn', 'PID', 'H-infinity'))
+        beats = not mix['diverged'] and all(
+            other['diverged'] or mix['rms_error_rad'] < other['rms_error_rad']
+            for other in (pid, lead))
+        text.append(f'Worst case over {label}: mixsyn {cell(mix)}, PID {cell(pid)}, lead '
+                    f'{cell(lead)}: mixsyn {"beats both" if beats else "does not beat both"}.')
+    nominal = {name: _at(simulation_rows, name, 1.0) for name in ('mixsyn', 'PID', 'H-infinity')}
+    text.append('Nominal (I = I_hat): RMS mixsyn {:.2f}, PID {:.2f}, lead {:.2f} mrad; peak '
+                'actuator force mixsyn {:.0f}, PID {:.0f}, lead {:.0f} N.'.format(
+                    *(1e3 * nominal[n]['rms_error_rad'] for n in nominal),
+                    *(nominal[n]['peak_force_n'] for n in nominal)))
+    return '  '.join(text)
 
 
 def _simulation_tables(simulation_rows, experiment_rows, sweep_rows):
@@ -551,7 +681,7 @@ def _simulation_findings(simulation_rows, experiment_rows, sweep_rows):
     pid_high, hinf_high = row('PID', high), row('H-infinity', high)
     text = ['Findings (simulation).  Every design feeds forward I_hat gamma_ddot_des, so away '
             'from I = I_hat the torque (I - I_hat) gamma_ddot_des is left to the feedback and '
-            'the RMS grows on both sides for all three.']
+            'the RMS grows on both sides for every design.']
     if pid_high['diverged']:
         text.append(f'At I / I_hat = {high:g} the PID run diverged '
                     f'({pid_high["divergence_reason"]}).')
@@ -605,6 +735,8 @@ def report_sections(args, output_dir):
                         args.lag_hz)
     sensitivity_figure(output_dir / FIGURE_NAME, args.inertia_estimate, args.pd_pole,
                        args.pid_pole, args.omega_a)
+    complementary_figure(output_dir / COMPLEMENTARY_FIGURE_NAME, args.inertia_estimate,
+                         args.pd_pole, args.pid_pole, args.omega_a, args.lag_hz)
     sweep = robustness_sweep(args.inertia_estimate, args.pd_pole, args.pid_pole, args.omega_a,
                              args.lag_hz)
     lag = actuator_lag(args.lag_hz)
@@ -623,8 +755,11 @@ def report_sections(args, output_dir):
         '# Controller design report\n\n'
         f'I_hat = {args.inertia_estimate:g} kg m^2, PD double pole {args.pd_pole:g} rad/s, '
         f'PID triple pole {args.pid_pole:g} rad/s, omega_a = {args.omega_a:g} rad/s, '
-        f'actuator lag {args.lag_hz:g} Hz (first order).\n')
-    return [title, margins_section(rows), sensitivity_section(),
+        f'actuator lag {args.lag_hz:g} Hz (first order); mixsyn with its default weights '
+        '(docs/design/mixsyn.md).\n\n'
+        'Regenerate this report and its figures: `python -m dualjoint_ros.tools.design_report '
+        '--output-dir docs/design` (about 25 s).\n')
+    return [title, margins_section(rows), sensitivity_section(lag_hz=args.lag_hz),
             robustness_section(sweep, boundaries, simulations, experiments,
                                lag_hz=args.lag_hz)]
 
@@ -680,6 +815,7 @@ def main(argv=None):
     print(report.read_text())
     print(f'report: {report}')
     print(f'figure: {output_dir / FIGURE_NAME}')
+    print(f'figure: {output_dir / COMPLEMENTARY_FIGURE_NAME}')
     print(f'figure: {output_dir / ROBUSTNESS_FIGURE_NAME}')
     return 0
 

@@ -16,7 +16,10 @@ from dualjoint_ros.core.control_design import (
     pid_design,
     plant_model,
 )
+from dualjoint_ros.core.synthesis import mixsyn_design
 from dualjoint_ros.tools import design_report
+
+NAMES = ('PD', 'PID', 'H-infinity', 'mixsyn')
 
 NUMERIC_KEYS = ('gain_margin_db', 'phase_margin_deg', 'crossover_rad_s', 'peak_sensitivity',
                 'weighted_sensitivity_norm')
@@ -27,7 +30,8 @@ DECIMALS = dict(zip(NUMERIC_KEYS, (2, 2, 3, 4, 5), strict=True))
 def _expected(name, lag_hz, inertia_estimate=0.71, pd_pole=7.5, pid_pole=5.0, omega_a=15.0):
     controller = {'PD': pd_design(inertia_estimate, pd_pole),
                   'PID': pid_design(inertia_estimate, pid_pole),
-                  'H-infinity': hinf_lead_design(inertia_estimate, omega_a)}[name]
+                  'H-infinity': hinf_lead_design(inertia_estimate, omega_a),
+                  'mixsyn': design_report.mixsyn_controller(inertia_estimate)}[name]
     lag = None if lag_hz is None else actuator_lag(lag_hz)
     return loop_margins(controller, plant_model(inertia_estimate), lag, hinf_weight(omega_a))
 
@@ -70,11 +74,34 @@ def test_design_table_rows_equal_loop_margins():
     rows = design_report.design_table()
     assert [(r['controller'], r['lag']) for r in rows] == [
         ('PD', 'none'), ('PD', '50 Hz'), ('PID', 'none'), ('PID', '50 Hz'),
-        ('H-infinity', 'none'), ('H-infinity', '50 Hz')]
+        ('H-infinity', 'none'), ('H-infinity', '50 Hz'), ('mixsyn', 'none'), ('mixsyn', '50 Hz')]
     for row in rows:
         expected = _expected(row['controller'], row['lag_hz'])
         for key, value in expected.items():
             assert row[key] == value, (row['controller'], row['lag'], key)
+        assert row['gamma'] == (mixsyn_design(0.71, 0.002).gamma
+                                if row['controller'] == 'mixsyn' else None)
+
+
+def test_peak_complementary_sensitivity_is_that_of_the_loop():
+    omega = np.logspace(-2.0, 4.0, 4001)
+    rows = design_report.design_table(omega=omega)
+    for row in rows:
+        controller = _expected_controller(row['controller'])
+        lag = 1.0 if row['lag_hz'] is None else 1.0 / (1j * omega / (2 * math.pi * 50.0) + 1.0)
+        loop = (np.asarray(controller(1j * omega)).reshape(-1) * lag
+                / (0.71 * (1j * omega) ** 2))
+        assert row['peak_complementary'] == pytest.approx(
+            np.max(np.abs(loop / (1.0 + loop))), rel=1e-9), row['controller']
+    # The closed loops of the four laws all peak above 1 in abs(T) (resonant, no roll-off
+    # before crossover): PD 1.155 without the lag (double pole at -p: 2/sqrt(3)).
+    pd = next(r for r in rows if r['controller'] == 'PD' and r['lag_hz'] is None)
+    assert pd['peak_complementary'] == pytest.approx(2.0 / math.sqrt(3.0), rel=1e-3)
+
+
+def _expected_controller(name):
+    return {'PD': pd_design(0.71), 'PID': pid_design(0.71), 'H-infinity': hinf_lead_design(0.71),
+            'mixsyn': design_report.mixsyn_controller(0.71)}[name]
 
 
 def test_design_table_follows_its_parameters():
@@ -109,12 +136,15 @@ def test_main_writes_report_and_figure(default_report):
     text = report.read_text()
     header, rows = _parse_table(text)
     assert header[:2] == ['controller', 'actuator lag']
-    assert len(rows) == 6
+    assert len(rows) == 8
     assert {(r[0], r[1]) for r in rows} == {
-        (name, lag) for name in ('PD', 'PID', 'H-infinity') for lag in ('none', '50 Hz')}
+        (name, lag) for name in NAMES for lag in ('none', '50 Hz')}
+    assert header[-2:] == ['peak abs(T)', 'gamma (mixsyn)']
+    gamma = mixsyn_design(0.71, 0.002).gamma
     for cells in rows:
         expected = _expected(cells[0], None if cells[1] == 'none' else 50.0)
-        for key, cell in zip(NUMERIC_KEYS, cells[2:], strict=True):
+        assert cells[-1] == (f'{gamma:.4f}' if cells[0] == 'mixsyn' else '-')
+        for key, cell in zip(NUMERIC_KEYS, cells[2:-2], strict=True):
             value, want = _number(cell), expected[key]
             if want is None or math.isinf(want):
                 assert value == want, (cells[:2], key)
@@ -124,6 +154,8 @@ def test_main_writes_report_and_figure(default_report):
     assert '| PID | 50 Hz |' in printed
     assert str(report) in printed and str(figure) in printed
     assert str(out / 'robustness.png') in printed
+    assert str(out / 'complementary.png') in printed and 'complementary.png' in text
+    assert 'python -m dualjoint_ros.tools.design_report --output-dir docs/design' in text
 
 
 def _png_size(data):
@@ -184,7 +216,8 @@ LINEAR_KEYS = ('stable', 'phase_margin_deg', 'gain_margin_db', 'crossover_rad_s'
 
 def _controller(name, inertia_estimate=0.71):
     return {'PD': pd_design(inertia_estimate), 'PID': pid_design(inertia_estimate),
-            'H-infinity': hinf_lead_design(inertia_estimate)}[name]
+            'H-infinity': hinf_lead_design(inertia_estimate),
+            'mixsyn': design_report.mixsyn_controller(inertia_estimate)}[name]
 
 
 def test_sweep_grid_is_41_log_points_over_two_decades():
@@ -198,7 +231,7 @@ def test_sweep_grid_is_41_log_points_over_two_decades():
 
 def test_sweep_rows_equal_loop_margins():
     rows = design_report.robustness_sweep()
-    assert len(rows) == 3 * 41
+    assert len(rows) == 4 * 41
     lag = actuator_lag(50.0)
     for index, row in enumerate(rows):
         plant = plant_model(row['ratio'] * 0.71)
@@ -216,13 +249,18 @@ def test_sweep_rows_equal_loop_margins():
 
 
 def test_sweep_stability_pattern():
-    """PID: unstable only for I > 8.86 I_hat (the top two grid points); PD and lead: stable."""
+    """
+    PID: unstable only for I > 8.86 I_hat (the top two grid points); PD and lead: stable.
+
+    mixsyn: unstable above 7.76 I_hat with the lag, 7.90 without (the top three points).
+    """
     rows = design_report.robustness_sweep()
     unstable = {(r['controller'], round(r['ratio'], 3)) for r in rows if not r['stable']}
-    assert unstable == {('PID', 8.913), ('PID', 10.0)}
+    mixsyn = {('mixsyn', 7.943), ('mixsyn', 8.913), ('mixsyn', 10.0)}
+    assert unstable == {('PID', 8.913), ('PID', 10.0)} | mixsyn
     unstable_no_lag = {(r['controller'], round(r['ratio'], 3)) for r in rows
                        if not r['stable_no_lag']}
-    assert unstable_no_lag == {('PID', 10.0)}  # 8.91 < 9 is still stable without the lag
+    assert unstable_no_lag == {('PID', 10.0)} | mixsyn  # 8.91 < 9 is stable without the lag
 
 
 def test_stability_boundaries_against_closed_forms():
@@ -253,7 +291,7 @@ def _simulated(name, inertia, inertia_estimate, duration):
 def test_simulation_rows_equal_simulate():
     rows = design_report.robustness_simulations(ratios=(1.0, 10.0), duration=1.0)
     assert [(r['controller'], r['ratio']) for r in rows] == [
-        (name, ratio) for name in ('PD', 'PID', 'H-infinity') for ratio in (1.0, 10.0)]
+        (name, ratio) for name in NAMES for ratio in (1.0, 10.0)]
     for row in rows:
         run = _simulated(row['controller'], row['inertia'], 0.71, 1.0)
         summary = run.summary()
@@ -267,7 +305,7 @@ def test_simulation_rows_equal_simulate():
 def test_report_sweep_tables_equal_the_computations(default_report):
     text = (default_report[0] / 'design_report.md').read_text()
     header, rows = _table_after(text, '## Robustness to the load inertia')
-    assert header[0] == 'controller' and [r[0] for r in rows] == ['PD', 'PID', 'H-infinity']
+    assert header[0] == 'controller' and [r[0] for r in rows] == list(NAMES)
     lag = actuator_lag(50.0)
     pid = next(r for r in rows if r[0] == 'PID')
     _, high = design_report.stability_boundaries(_controller('PID'), 0.71, lag)
@@ -275,7 +313,7 @@ def test_report_sweep_tables_equal_the_computations(default_report):
     assert pid[3] == '< 0.001 .. 9'
     hinf = next(r for r in rows if r[0] == 'H-infinity')
     assert hinf[1] == 'all 41 points (0.1-10)' and hinf[2].endswith('.. > 1000')
-    for row, name in zip(rows, ('PD', 'PID', 'H-infinity'), strict=True):
+    for row, name in zip(rows, NAMES, strict=True):
         for cell, ratio in zip(row[4:], (0.1, 1.0, 10.0), strict=True):
             margins = loop_margins(_controller(name), plant_model(ratio * 0.71), lag)
             assert float(cell) == pytest.approx(margins['phase_margin_deg'], abs=0.006)
@@ -293,3 +331,28 @@ def test_report_states_where_it_agrees_and_differs_with_the_paper(default_report
     assert 'this confirms the paper: the lead tolerates a wider inertia range' in text
     assert 'It differs from the paper for loads lighter than estimated' in text
     assert 'Findings (simulation).' in text
+
+
+def test_report_states_the_real_stability_margin_of_the_four_laws(default_report):
+    text = (default_report[0] / 'design_report.md').read_text()
+    lag = actuator_lag(50.0)
+    paragraph = text[text.index('Exact real stability margin.'):].split('\n')[0]
+    for name in NAMES:
+        bounds = design_report.stability_boundaries(_controller(name), 0.71, lag)
+        assert f'{name} {design_report._bound_text(bounds)}' in paragraph, name
+    low, high = design_report.stability_boundaries(_controller('mixsyn'), 0.71, lag)
+    assert f'(symmetric factor {min(1.0 / low, high):.4g})' in paragraph
+
+
+def test_mixsyn_verdict_is_written_from_the_simulated_numbers(default_report):
+    text = (default_report[0] / 'design_report.md').read_text()
+    verdict = text[text.index('Verdict on mixsyn'):].split('\n')[0]
+    _, rows = _table_after(text, '| controller | I / I_hat | RMS (mrad)')
+    nominal = {r[0]: r[2] for r in rows if r[1] == '1'}
+    assert (f'RMS mixsyn {float(nominal["mixsyn"]):.2f}, PID {float(nominal["PID"]):.2f}, '
+            f'lead {float(nominal["H-infinity"]):.2f} mrad') in verdict
+    inside = [r for r in rows if 0.506 <= float(r[1].split()[0]) <= 3.56]
+    worst = {name: max(float(r[2]) for r in inside if r[0] == name) for name in NAMES}
+    beats = worst['mixsyn'] < min(worst['PID'], worst['H-infinity'])
+    assert f'mixsyn {worst["mixsyn"]:.1f} mrad' in verdict
+    assert ('mixsyn beats both' in verdict.split('Worst case over every')[0]) == beats
