@@ -51,7 +51,7 @@ RECORD_RETRIES = 3  # repetitions of a run whose bag misses samples or that time
 _TIMEOUT_LINE = re.compile(r'lockstep: no force command for sample (\d+) ns')
 DOMAIN_RANGE = 200  # domains 1..200 (LOCALHOST discovery)
 SUMMARY_NAME = 'summary.md'
-LAW_NAMES = {'pd': 'PD', 'pid': 'PID', 'hinf': 'H-infinity'}
+LAW_NAMES = {'pd': 'PD', 'pid': 'PID', 'hinf': 'H-infinity', 'mixsyn': 'mixsyn'}
 
 
 class ExperimentError(RuntimeError):
@@ -187,6 +187,11 @@ SCENARIOS = {scenario.name: scenario for scenario in (
     Scenario('nominal', 'Nominal inertia (I = I_hat = 0.71): PD, PID and H-infinity lead',
              tuple(_paper_run(f'nominal-{law}', law, 0.71, 0.71)
                    for law in ('pd', 'pid', 'hinf'))),
+    Scenario('mixsyn', 'Beyond the paper (issue 13): the synthesized mixsyn controller in the '
+             "paper's three cases (overestimated, underestimated, nominal inertia)",
+             (_paper_run('paper-overestimated-mixsyn', 'mixsyn', 0.36, 0.71),
+              _paper_run('paper-underestimated-mixsyn', 'mixsyn', 0.71, 0.2),
+              _paper_run('nominal-mixsyn', 'mixsyn', 0.71, 0.71))),
     Scenario('allocation', 'Allocation modes on PID nominal under a large-torque sine: '
              '2-norm, infinity-norm, blend 0.5, 2-norm + 100 N preload',
              (_allocation_run('two_norm'), _allocation_run('inf_norm'),
@@ -567,7 +572,9 @@ def summary_markdown(results, claims, command, quick):
               f'{analysis.SIGNIFICANT_RATIO:g} times the nominal one; (c) peak force lower by '
               f'more than {100 * analysis.PEAK_MARGIN:g} % (after the first period); (d) '
               'internal force RMS of the 2-norm lower than that of every other mode by more '
-              f'than {100 * analysis.PEAK_MARGIN:g} %.', '',
+              f'than {100 * analysis.PEAK_MARGIN:g} %; (f) the largest RMS error of mixsyn over '
+              "the three inertia cases lower than both the PID's and the lead's (marginal "
+              'band as (a)).', '',
               analysis.claims_markdown(claims, explanations(results, claims)), '',
               '## Figures', '']
     for r in results:

@@ -245,6 +245,18 @@ CLAIMS = {
     'e': ('Section 6: the PID is not as robust as the H-infinity lead to bad inertia estimates '
           '(underestimated: I = 0.71, I_hat = 0.2)',
           ('paper-underestimated-pid', 'paper-underestimated-hinf')),
+    'f': ('Beyond the paper (issue 13): the synthesized mixsyn controller has a lower worst-case '
+          "RMS error over the paper's three inertia cases (I / I_hat = 0.507, 1, 3.55) than both "
+          'the PID and the H-infinity lead',
+          ('paper-fig5', 'paper-underestimated-pid', 'nominal-pid', 'paper-fig6',
+           'paper-underestimated-hinf', 'nominal-hinf', 'paper-overestimated-mixsyn',
+           'paper-underestimated-mixsyn', 'nominal-mixsyn')),
+}
+# Runs of each law in the three inertia cases of claim (f): overestimated, underestimated, nominal.
+MIXSYN_CASES = {
+    'PID': ('paper-fig5', 'paper-underestimated-pid', 'nominal-pid'),
+    'H-infinity': ('paper-fig6', 'paper-underestimated-hinf', 'nominal-hinf'),
+    'mixsyn': ('paper-overestimated-mixsyn', 'paper-underestimated-mixsyn', 'nominal-mixsyn'),
 }
 
 
@@ -315,7 +327,22 @@ def _claim_e(m):
     return _compare_laws(m['paper-underestimated-hinf'], m['paper-underestimated-pid'])
 
 
-_CHECKS = {'a': _claim_a, 'b': _claim_b, 'c': _claim_c, 'd': _claim_d, 'e': _claim_e}
+def _claim_f(m):
+    worst = {law: max((m[name] for name in names), key=lambda r: r['rms_error'])
+             for law, names in MIXSYN_CASES.items()}
+    others = min(worst['PID']['rms_error'], worst['H-infinity']['rms_error'])
+    nominal = {law: m[names[2]] for law, names in MIXSYN_CASES.items()}
+    worst_text = ', '.join(f"{law} {_mrad(worst[law]['rms_error'])}" for law in worst)
+    nominal_text = ', '.join(
+        f"{law} {_mrad(nominal[law]['rms_error'])} / {nominal[law]['peak_force']:.1f} N"
+        for law in nominal)
+    return _better(worst['mixsyn']['rms_error'], others), (
+        f'worst RMS error over the three cases: {worst_text}; cost, nominal RMS error / peak '
+        f'force: {nominal_text}')
+
+
+_CHECKS = {'a': _claim_a, 'b': _claim_b, 'c': _claim_c, 'd': _claim_d, 'e': _claim_e,
+           'f': _claim_f}
 
 
 def evaluate_claims(metrics):
@@ -326,7 +353,9 @@ def evaluate_claims(metrics):
     error ('holds marginally' if lower by less than MARGINAL); (b) RMS error ratio >=
     SIGNIFICANT_RATIO; (c) peak max |f_i| (after the first period where the run defines one)
     lower by more than PEAK_MARGIN; (d) internal force RMS of the 2-norm lower than that of
-    every other allocation run by more than PEAK_MARGIN.
+    every other allocation run by more than PEAK_MARGIN; (f) mixsyn's largest RMS error of the
+    three inertia cases lower than the PID's and the lead's ('holds marginally' within
+    MARGINAL).
     """
     claims = []
     for key, (statement, needed) in CLAIMS.items():

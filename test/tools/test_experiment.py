@@ -229,7 +229,7 @@ def test_claims_follow_the_table_and_progress_was_shown(quick_all):
     rms = {name: float(cells['RMS error (mrad)']) for name, cells in rows.items()}
     text = (quick_all['out'] / 'summary.md').read_text()
     verdicts = {line[5]: line for line in text.splitlines() if line.startswith('- **(')}
-    assert sorted(verdicts) == ['a', 'b', 'c', 'd', 'e']
+    assert sorted(verdicts) == ['a', 'b', 'c', 'd', 'e', 'f']
     for key, line in verdicts.items():
         assert 'NOT EVALUATED' not in line, line
 
@@ -249,6 +249,9 @@ def test_claims_follow_the_table_and_progress_was_shown(quick_all):
     assert verdict('e') == compared(rms['paper-underestimated-hinf'],
                                     rms['paper-underestimated-pid'])
     assert verdict('b') == holds(rms['paper-underestimated-pid'] >= 2.0 * rms['nominal-pid'])
+    worst = {law: max(rms[name] for name in names)
+             for law, names in analysis.MIXSYN_CASES.items()}
+    assert verdict('f') == compared(worst['mixsyn'], min(worst['PID'], worst['H-infinity']))
     steady = {name: float(cells['peak force after 1st period (N)'])
               for name, cells in rows.items() if name.startswith('allocation-')}
     assert verdict('c') == holds(
@@ -400,7 +403,7 @@ def test_claims_hold_or_not_by_their_stated_criteria():
         'allocation-preload': _metrics(steady=505.0, internal=100.0),
     }
     assert _verdicts(metrics) == {'a': 'holds', 'b': 'holds', 'c': 'holds', 'd': 'holds',
-                                  'e': 'does not hold'}
+                                  'e': 'does not hold', 'f': 'not evaluated'}
     # (a), (e): lower by less than 10 % is marginal, equal does not hold; (b) needs the RMS
     # error doubled; (c) uses the peak after the first period when there is one, and needs
     # more than 1 %; (d) needs the 2-norm below every other mode.
@@ -411,7 +414,7 @@ def test_claims_hold_or_not_by_their_stated_criteria():
     metrics['allocation-blend'] = _metrics(internal=2.99)
     assert _verdicts(metrics) == {'a': 'does not hold', 'b': 'does not hold',
                                   'c': 'does not hold', 'd': 'does not hold',
-                                  'e': 'holds marginally'}
+                                  'e': 'holds marginally', 'f': 'not evaluated'}
     metrics['paper-underestimated-pid'] = _metrics(rms=0.020)
     assert _verdicts(metrics)['b'] == 'holds'  # exactly doubled
     metrics['allocation-two_norm'] = _metrics(peak=510.0, internal=3.0)
@@ -419,9 +422,24 @@ def test_claims_hold_or_not_by_their_stated_criteria():
     assert _verdicts(metrics)['c'] == 'holds'  # no first period: the whole-run peak
 
 
+def test_mixsyn_claim_compares_the_worst_case_of_the_three_inertia_cases():
+    metrics = {name: _metrics(rms=0.010, peak=80.0)
+               for names in analysis.MIXSYN_CASES.values() for name in names}
+    metrics['paper-underestimated-pid'] = _metrics(rms=0.040)
+    metrics['paper-underestimated-hinf'] = _metrics(rms=0.030)
+    metrics['paper-underestimated-mixsyn'] = _metrics(rms=0.020)
+    claim = next(c for c in analysis.evaluate_claims(metrics) if c.key == 'f')
+    assert claim.verdict == 'holds'
+    assert 'mixsyn 20.000 mrad' in claim.evidence and 'H-infinity 30.000 mrad' in claim.evidence
+    metrics['paper-underestimated-mixsyn'] = _metrics(rms=0.028)  # within 10 %: marginal
+    assert _verdicts(metrics)['f'] == 'holds marginally'
+    metrics['nominal-mixsyn'] = _metrics(rms=0.031)  # its worst case is now nominal
+    assert _verdicts(metrics)['f'] == 'does not hold'
+
+
 def test_claims_without_their_runs_are_not_evaluated_and_say_which_are_missing():
     claims = analysis.evaluate_claims({'paper-fig5': _metrics()})
-    assert {c.key: c.verdict for c in claims} == dict.fromkeys('abcde', 'not evaluated')
+    assert {c.key: c.verdict for c in claims} == dict.fromkeys('abcdef', 'not evaluated')
     assert 'paper-fig6' in claims[0].evidence
     text = analysis.claims_markdown(claims, {'a': 'Because.'})
     assert '**(a)' in text and 'NOT EVALUATED' in text and '  Because.' in text
@@ -431,8 +449,8 @@ def test_claims_without_their_runs_are_not_evaluated_and_say_which_are_missing()
 def test_list_names_every_scenario_and_run(capsys):
     assert experiment.main(['--list']) == 0
     text = capsys.readouterr().out
-    for name in ('paper-fig5', 'paper-fig6', 'paper-underestimated', 'nominal', 'allocation',
-                 *experiment.RUNS):
+    for name in ('paper-fig5', 'paper-fig6', 'paper-underestimated', 'nominal', 'mixsyn',
+                 'allocation', *experiment.RUNS):
         assert f'{name}:' in text
 
 
@@ -448,7 +466,7 @@ def test_selection_expands_scenarios_and_keeps_single_runs_once():
         ['paper-underestimated', 'nominal-pid', 'nominal'])]
     assert names == ['paper-underestimated-pid', 'paper-underestimated-hinf', 'nominal-pid',
                      'nominal-pd', 'nominal-hinf']
-    assert len(experiment.RUNS) == 11
+    assert len(experiment.RUNS) == 14
 
 
 def test_scenarios_are_the_brief_s():
@@ -456,6 +474,8 @@ def test_scenarios_are_the_brief_s():
     assert (runs['paper-fig5'].law, runs['paper-fig5'].inertia,
             runs['paper-fig5'].inertia_estimate) == ('pid', 0.36, 0.71)
     assert (runs['paper-fig6'].law, runs['paper-fig6'].inertia) == ('hinf', 0.36)
+    assert {(s.law, s.inertia, s.inertia_estimate) for s in experiment.SCENARIOS[
+        'mixsyn'].runs} == {('mixsyn', 0.36, 0.71), ('mixsyn', 0.71, 0.2), ('mixsyn', 0.71, 0.71)}
     assert {(s.law, s.inertia, s.inertia_estimate) for s in experiment.SCENARIOS[
         'paper-underestimated'].runs} == {('pid', 0.71, 0.2), ('hinf', 0.71, 0.2)}
     paper = [s for s in runs.values() if not s.name.startswith('allocation')]
