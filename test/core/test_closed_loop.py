@@ -246,6 +246,20 @@ def test_filtered_difference_velocity_also_tracks():
     assert not run.diverged and run.rms_error(1.0) < 6e-3  # measured 3.99 mrad
 
 
+def test_mixsyn_runs_in_the_closed_loop_with_its_options():
+    run = simulate(ReferenceProfile('sine', amplitude=0.2), 4.0, controller_type='mixsyn')
+    assert not run.diverged and run.settings['controller_type'] == 'mixsyn'
+    # Measured: RMS 5.86 mrad over the run, 1.78 mrad from 1 s on (PID 7.97 and 2.98).
+    assert run.rms_error(1.0) < 3e-3
+    assert not any(run.torque_saturated)
+    other = simulate(ReferenceProfile('sine', amplitude=0.2), 1.0, controller_type='mixsyn',
+                     mixsyn_options={'mixsyn_disturbance_weight': 0.01})
+    assert other.error[:len(other.error)] != run.error[:len(other.error)]
+    with pytest.raises(ControllerConfigError, match='designed loop is unstable'):
+        simulate(SINE, 0.1, controller_type='mixsyn',
+                 mixsyn_options={'mixsyn_inertia_ratio_min': 0.01})
+
+
 @pytest.mark.parametrize('kwargs, error, match', [
     ({'duration': 0.0}, ClosedLoopError, 'duration must be > 0 s'),
     ({'period': -0.002}, ClosedLoopError, 'period must be > 0 s'),
