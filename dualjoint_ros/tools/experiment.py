@@ -707,7 +707,28 @@ def explanations(results, claims):
             f'{two.metrics["saturation_time"]:.3f} s at the force limit, where the '
             f'saturation-aware allocation moves along n to keep the torque.  The infinity-norm '
             f'(equal magnitudes) and the preload carry a null-space component by construction.')
+    if verdicts.get('f') not in (None, 'not evaluated'):
+        text['f'] = _mixsyn_text(by_name)
     return text
+
+
+def _mixsyn_text(by_name):
+    """Return the explanation of claim (f): what mixsyn was designed for and what it cost."""
+    from dualjoint_ros.core.control_law import MIXSYN_DEFAULTS
+
+    under = {law: by_name[names[1]].metrics for law, names in analysis.MIXSYN_CASES.items()}
+    low = MIXSYN_DEFAULTS['mixsyn_inertia_ratio_min']
+    high = MIXSYN_DEFAULTS['mixsyn_inertia_ratio_max']
+    return (
+        f'Why: mixsyn is synthesized for the whole range I / I_hat in [{low:.3g}, {high:.3g}] '
+        '(W3 covers it as multiplicative uncertainty) with integral action from its input-'
+        'disturbance weight, so the feedforward error (I - I_hat) gamma_ddot_des is rejected by '
+        'a loop that keeps its shape over the range, and it crosses over at about 20 rad/s '
+        "against the others' 15.  The cost is force: in the underestimated case its peak "
+        f"force is {under['mixsyn']['peak_force']:.1f} N against "
+        f"{under['PID']['peak_force']:.1f} N (PID) and "
+        f"{under['H-infinity']['peak_force']:.1f} N (lead).  Outside the range it loses: "
+        'docs/design/mixsyn.md (its linear loop is unstable beyond I / I_hat = 7.76).')
 
 
 def _allocation_peak_text(by_name):
