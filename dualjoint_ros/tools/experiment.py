@@ -46,7 +46,10 @@ LAST_NODE = 'joint_controller'  # started once the recorder hears the others
 NS = 1_000_000_000
 STOP_MARGIN = 0.02  # s: run this much simulated time past the duration before stopping
 START_TIMEOUT = 90.0  # s (wall) for the processes to appear in the ROS graph
-STALL_TIMEOUT = 30.0  # s (wall) without simulated time advancing: the run has failed
+# s (wall) without simulated time advancing: the run has failed.  90 s, not 30: a mixsyn
+# joint_controller imports python-control, scipy and slycot and makes its design before it
+# answers the first sample, 39 s after it joined the graph on the loaded 2-core machine.
+STALL_TIMEOUT = 90.0
 RECORD_RETRIES = 3  # repetitions of a run whose bag misses samples or that timed out
 _TIMEOUT_LINE = re.compile(r'lockstep: no force command for sample (\d+) ns')
 DOMAIN_RANGE = 200  # domains 1..200 (LOCALHOST discovery)
