@@ -730,8 +730,9 @@ def _mixsyn_text(by_name):
         "against the others' 15.  The cost is force: in the underestimated case its peak "
         f"force is {under['mixsyn']['peak_force']:.1f} N against "
         f"{under['PID']['peak_force']:.1f} N (PID) and "
-        f"{under['H-infinity']['peak_force']:.1f} N (lead).  Outside the range it loses: "
-        'docs/design/mixsyn.md (its linear loop is unstable beyond I / I_hat = 7.76).')
+        f"{under['H-infinity']['peak_force']:.1f} N (lead).  These three cases lie inside the "
+        'range; outside it mixsyn loses (docs/design/mixsyn.md: its linear loop is unstable '
+        'beyond I / I_hat = 7.76, where the lead is not).')
 
 
 def _allocation_peak_text(by_name):
