@@ -34,6 +34,7 @@ from dualjoint_ros.core.control_law import (
     DEFAULT_PD_POLE,
     DEFAULT_PID_POLE,
     JointController,
+    MIXSYN_PARAMETERS,
 )
 from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.core.reference_track import (
@@ -65,7 +66,13 @@ SETTINGS = {
     'hinf.omega_a': 'omega_a',
     'acceleration_feedforward': 'acceleration_feedforward',
     'torque_limit': 'torque_limit',
+    **{'mixsyn.' + name.removeprefix('mixsyn_'): name for name in MIXSYN_PARAMETERS},
 }
+# The mixsyn weights (issue 13), with the ranges the core accepts.
+MIXSYN_PARAMS = tuple(
+    Param('mixsyn.' + name.removeprefix('mixsyn_'), default,
+          f'mixsyn (synthesized H-infinity): {description} [estimate]', unit, low=low, high=high)
+    for name, (default, low, high, unit, description) in MIXSYN_PARAMETERS.items())
 
 
 def _controller_settings(params):
@@ -93,8 +100,9 @@ class JointControllerNode(DualJointNode):
 
     NODE_NAME = 'joint_controller'
     PARAMS = GEOMETRY_PARAMS + (
-        Param('controller_type', 'pid', 'Control law: PD baseline, PID of eq. (17) or '
-              'H-infinity lead of eq. (22); switching is bumpless', choices=CONTROLLER_TYPES),
+        Param('controller_type', 'pid', 'Control law: PD baseline, PID of eq. (17), '
+              'H-infinity lead of eq. (22) or synthesized mixed-sensitivity H-infinity '
+              '(mixsyn); switching is bumpless', choices=CONTROLLER_TYPES),
         Param('inertia_estimate', 0.71, 'Inertia estimate I_hat used by every law [paper]',
               'kg m^2', low=0.001, high=100.0),
         Param('pd.pole', DEFAULT_PD_POLE, 'PD baseline: double closed-loop pole at -p '
@@ -118,6 +126,7 @@ class JointControllerNode(DualJointNode):
         Param('trajectory.angle_margin', 0.0873, 'Trajectories must keep this far inside '
               '(0, geometry.psi), where both actuators carry load (5 deg)', 'rad', low=0.0,
               high=1.5),
+        *MIXSYN_PARAMS,
         INPUT_TIMEOUT,
     )
 

@@ -46,12 +46,15 @@ LAST_NODE = 'joint_controller'  # started once the recorder hears the others
 NS = 1_000_000_000
 STOP_MARGIN = 0.02  # s: run this much simulated time past the duration before stopping
 START_TIMEOUT = 90.0  # s (wall) for the processes to appear in the ROS graph
-STALL_TIMEOUT = 30.0  # s (wall) without simulated time advancing: the run has failed
+# s (wall) without simulated time advancing: the run has failed.  90 s, not 30: a mixsyn
+# joint_controller imports python-control, scipy and slycot and makes its design before it
+# answers the first sample, 39 s after it joined the graph on the loaded 2-core machine.
+STALL_TIMEOUT = 90.0
 RECORD_RETRIES = 3  # repetitions of a run whose bag misses samples or that timed out
 _TIMEOUT_LINE = re.compile(r'lockstep: no force command for sample (\d+) ns')
 DOMAIN_RANGE = 200  # domains 1..200 (LOCALHOST discovery)
 SUMMARY_NAME = 'summary.md'
-LAW_NAMES = {'pd': 'PD', 'pid': 'PID', 'hinf': 'H-infinity'}
+LAW_NAMES = {'pd': 'PD', 'pid': 'PID', 'hinf': 'H-infinity', 'mixsyn': 'mixsyn'}
 
 
 class ExperimentError(RuntimeError):
@@ -187,6 +190,11 @@ SCENARIOS = {scenario.name: scenario for scenario in (
     Scenario('nominal', 'Nominal inertia (I = I_hat = 0.71): PD, PID and H-infinity lead',
              tuple(_paper_run(f'nominal-{law}', law, 0.71, 0.71)
                    for law in ('pd', 'pid', 'hinf'))),
+    Scenario('mixsyn', 'Beyond the paper (issue 13): the synthesized mixsyn controller in the '
+             "paper's three cases (overestimated, underestimated, nominal inertia)",
+             (_paper_run('paper-overestimated-mixsyn', 'mixsyn', 0.36, 0.71),
+              _paper_run('paper-underestimated-mixsyn', 'mixsyn', 0.71, 0.2),
+              _paper_run('nominal-mixsyn', 'mixsyn', 0.71, 0.71))),
     Scenario('allocation', 'Allocation modes on PID nominal under a large-torque sine: '
              '2-norm, infinity-norm, blend 0.5, 2-norm + 100 N preload',
              (_allocation_run('two_norm'), _allocation_run('inf_norm'),
@@ -567,7 +575,9 @@ def summary_markdown(results, claims, command, quick):
               f'{analysis.SIGNIFICANT_RATIO:g} times the nominal one; (c) peak force lower by '
               f'more than {100 * analysis.PEAK_MARGIN:g} % (after the first period); (d) '
               'internal force RMS of the 2-norm lower than that of every other mode by more '
-              f'than {100 * analysis.PEAK_MARGIN:g} %.', '',
+              f'than {100 * analysis.PEAK_MARGIN:g} %; (f) the largest RMS error of mixsyn over '
+              "the three inertia cases lower than both the PID's and the lead's (marginal "
+              'band as (a)).', '',
               analysis.claims_markdown(claims, explanations(results, claims)), '',
               '## Figures', '']
     for r in results:
@@ -700,7 +710,29 @@ def explanations(results, claims):
             f'{two.metrics["saturation_time"]:.3f} s at the force limit, where the '
             f'saturation-aware allocation moves along n to keep the torque.  The infinity-norm '
             f'(equal magnitudes) and the preload carry a null-space component by construction.')
+    if verdicts.get('f') not in (None, 'not evaluated'):
+        text['f'] = _mixsyn_text(by_name)
     return text
+
+
+def _mixsyn_text(by_name):
+    """Return the explanation of claim (f): what mixsyn was designed for and what it cost."""
+    from dualjoint_ros.core.control_law import MIXSYN_DEFAULTS
+
+    under = {law: by_name[names[1]].metrics for law, names in analysis.MIXSYN_CASES.items()}
+    low = MIXSYN_DEFAULTS['mixsyn_inertia_ratio_min']
+    high = MIXSYN_DEFAULTS['mixsyn_inertia_ratio_max']
+    return (
+        f'Why: mixsyn is synthesized for the whole range I / I_hat in [{low:.3g}, {high:.3g}] '
+        '(W3 covers it as multiplicative uncertainty) with integral action from its input-'
+        'disturbance weight, so the feedforward error (I - I_hat) gamma_ddot_des is rejected by '
+        'a loop that keeps its shape over the range, and it crosses over at about 20 rad/s '
+        "against the others' 15.  The cost is force: in the underestimated case its peak "
+        f"force is {under['mixsyn']['peak_force']:.1f} N against "
+        f"{under['PID']['peak_force']:.1f} N (PID) and "
+        f"{under['H-infinity']['peak_force']:.1f} N (lead).  These three cases lie inside the "
+        'range; outside it mixsyn loses (docs/design/mixsyn.md: its linear loop is unstable '
+        'beyond I / I_hat = 7.76, where the lead is not).')
 
 
 def _allocation_peak_text(by_name):
