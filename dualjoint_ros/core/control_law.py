@@ -256,7 +256,7 @@ class JointController:
     the lead's DC response plus its reaction to the change of error since the last sample; 'pd'
     has no state.  ``reset()`` clears the integral, the lead state and the last output.
 
-    mixsyn (``synthesis``, issue 13): tau = ff I_hat gamma_ddot_des + K(z) e, K the synthesized
+    mixsyn (``synthesis``): tau = ff I_hat gamma_ddot_des + K(z) e, K the synthesized
     controller run by ``MixsynLaw`` (Tustin, anti-windup by conditional integration of its
     integrator mode).  It uses the error only (its derivative action is inside K), not the measured
     velocity.  The design is made when the law is selected or, while it is active, when

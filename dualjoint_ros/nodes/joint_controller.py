@@ -68,7 +68,7 @@ SETTINGS = {
     'torque_limit': 'torque_limit',
     **{'mixsyn.' + name.removeprefix('mixsyn_'): name for name in MIXSYN_PARAMETERS},
 }
-# The mixsyn weights (issue 13), with the ranges the core accepts.
+# The mixsyn weights, with the ranges the core accepts.
 MIXSYN_PARAMS = tuple(
     Param('mixsyn.' + name.removeprefix('mixsyn_'), default,
           f'mixsyn (synthesized H-infinity): {description} [estimate]', unit, low=low, high=high)

@@ -7,7 +7,7 @@ design_report``) writes DIR/design_report.md (a table of gain and phase margins,
 actuator lag; the robustness sweep over the true inertia) and three figures:
 DIR/sensitivity.png (|S(jw)| of the designs and 1/|W|, the paper's Figure 4),
 DIR/complementary.png (|T| and |K S| of the designs) and DIR/robustness.png (phase margin and
-simulated tracking RMS against I / I_hat).  The mixsyn design (issue 13) is
+simulated tracking RMS against I / I_hat).  The mixsyn design is
 ``synthesis.mixsyn_design`` with its default weights.  The sweep's linear part uses
 ``loop_margins`` with
 G = 1 / (I s^2) and the actuator lag; its nonlinear part runs ``closed_loop.simulate`` (the

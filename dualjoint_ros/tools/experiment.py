@@ -190,7 +190,7 @@ SCENARIOS = {scenario.name: scenario for scenario in (
     Scenario('nominal', 'Nominal inertia (I = I_hat = 0.71): PD, PID and H-infinity lead',
              tuple(_paper_run(f'nominal-{law}', law, 0.71, 0.71)
                    for law in ('pd', 'pid', 'hinf'))),
-    Scenario('mixsyn', 'Beyond the paper (issue 13): the synthesized mixsyn controller in the '
+    Scenario('mixsyn', 'Beyond the paper: the synthesized mixsyn controller in the '
              "paper's three cases (overestimated, underestimated, nominal inertia)",
              (_paper_run('paper-overestimated-mixsyn', 'mixsyn', 0.36, 0.71),
               _paper_run('paper-underestimated-mixsyn', 'mixsyn', 0.71, 0.2),

@@ -240,7 +240,7 @@ CLAIMS = {
     'e': ('Section 6: the PID is not as robust as the H-infinity lead to bad inertia estimates '
           '(underestimated: I = 0.71, I_hat = 0.2)',
           ('paper-underestimated-pid', 'paper-underestimated-hinf')),
-    'f': ('Beyond the paper (issue 13): the synthesized mixsyn controller has a lower worst-case '
+    'f': ('Beyond the paper: the synthesized mixsyn controller has a lower worst-case '
           "RMS error over the paper's three inertia cases (I / I_hat = 0.507, 1, 3.55) than both "
           'the PID and the H-infinity lead',
           ('paper-fig5', 'paper-underestimated-pid', 'nominal-pid', 'paper-fig6',
