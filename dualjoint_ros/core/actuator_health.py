@@ -19,6 +19,7 @@ collapsed actuator would look healthy again, so recovery is an operator's decisi
 
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.validation import integer_at_least, positive_number
 
 __all__ = ['ActuatorHealthMonitor', 'HealthError', 'MAX_GAP_S']
@@ -26,7 +27,7 @@ __all__ = ['ActuatorHealthMonitor', 'HealthError', 'MAX_GAP_S']
 MAX_GAP_S = 0.05  # s between two measurements: longer, and the commands restart
 
 
-class HealthError(ValueError):
+class HealthError(ConfigurationError):
     """A setting of the actuator health monitor is invalid."""
 
 

@@ -15,6 +15,8 @@ Everything here is plain scalar Python, cheap enough for every control sample
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
+
 __all__ = [
     'Allocation',
     'AllocationError',
@@ -32,7 +34,7 @@ MODES = ('two_norm', 'inf_norm', 'blend', 'preload')
 _isfinite = math.isfinite
 
 
-class AllocationError(ValueError):
+class AllocationError(ConfigurationError):
     """An allocation input is invalid (names the argument and the constraint)."""
 
 

@@ -47,6 +47,7 @@ from dualjoint_ros.core.control_law import (
     DEFAULT_PID_POLE,
     JointController,
 )
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.metrics import rms, tracking_summary
 from dualjoint_ros.core.plant import JointPlant
@@ -80,7 +81,7 @@ FAILED_ACTUATOR_CHOICES = ('none', 'actuator_1', 'actuator_2')
 _OWN_PLANT_SETTINGS = ('geometry', 'inertia', 'initial_angle', 'seed')
 
 
-class ClosedLoopError(ValueError):
+class ClosedLoopError(ConfigurationError):
     """A closed-loop simulation setting violates its constraint."""
 
 

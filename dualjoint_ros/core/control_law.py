@@ -10,6 +10,7 @@ functions of the same designs are in ``control_design``.
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.validation import positive_number
 
 __all__ = [
@@ -50,7 +51,7 @@ LEAD_STATE_TORQUE_MULTIPLE = 9.0
 _DT_REL_TOLERANCE = 0.01
 
 
-class ControllerConfigError(ValueError):
+class ControllerConfigError(ConfigurationError):
     """A controller setting or design parameter is outside its allowed values."""
 
 

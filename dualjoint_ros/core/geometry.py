@@ -9,12 +9,13 @@ project estimates (physics.md): the paper does not publish its geometry.
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.validation import finite_number
 
 __all__ = ['Geometry', 'GeometryError']
 
 
-class GeometryError(ValueError):
+class GeometryError(ConfigurationError):
     """A geometry parameter violates its physical constraint."""
 
 

@@ -19,6 +19,7 @@ design and test helper, not a per-sample path.
 
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.validation import (
     at_least,
     finite_number,
@@ -41,7 +42,7 @@ FORCE_MODELS = ('valve_chamber', 'rate_limited')
 _HALF_POWER = 1.0 / math.sqrt(2.0)
 
 
-class HydraulicsError(ValueError):
+class HydraulicsError(ConfigurationError):
     """A force-loop parameter or input violates its constraint."""
 
 

@@ -9,6 +9,8 @@ is the deadline, latency and jitter accounting of the plant and of the benchmark
 
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
+
 __all__ = [
     'LoopTiming',
     'MetricsError',
@@ -23,7 +25,7 @@ SATURATION_FRACTION = 0.995
 """A force counts as saturated from this fraction of the force limit on."""
 
 
-class MetricsError(ValueError):
+class MetricsError(ConfigurationError):
     """A metric was asked of an empty or inconsistent data set."""
 
 

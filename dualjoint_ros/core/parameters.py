@@ -8,10 +8,12 @@ writes the README's parameter tables, so the three can never disagree.
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
+
 __all__ = ['Param', 'ParameterError', 'check_value']
 
 
-class ParameterError(ValueError):
+class ParameterError(ConfigurationError):
     """A parameter value is refused: the text names the parameter and what is allowed."""
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import math
 import random
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.hydraulics import FORCE_MODELS, make_force_loop
 from dualjoint_ros.core.validation import at_least, finite_number, positive_number
@@ -41,7 +42,7 @@ _MODE_CODES = {mode: code for code, mode in enumerate(SENSOR_FAULT_MODES)}
 _NONE, _STUCK, _BIAS, _NOISE, _DROPOUT, _LAG = range(len(SENSOR_FAULT_MODES))
 
 
-class PlantError(ValueError):
+class PlantError(ConfigurationError):
     """A plant parameter, input or fault setting violates its constraint."""
 
 

@@ -20,6 +20,7 @@ every reading, compares the two equations and falls back to the healthy sensor a
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError, InputError
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.validation import at_least, integer_at_least, positive_number
 
@@ -62,11 +63,11 @@ _NAMES = ('rho_1', 'rho_2')
 _INC_SMOOTHING = 0.2
 
 
-class SensingError(ValueError):
+class SensingError(ConfigurationError):
     """A sensing parameter or non-length input is invalid."""
 
 
-class SensorRangeError(ValueError):
+class SensorRangeError(InputError):
     """An actuator length is non-finite or outside [k, k + 2 r] beyond LENGTH_TOLERANCE."""
 
 

@@ -10,6 +10,7 @@ profiles here follow physics.md ("Trajectories for experiments", **[estimate]**)
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.validation import at_least, finite_number, positive_number
 
 __all__ = ['DemoSequence', 'PROFILES', 'ReferenceProfile', 'TrajectoryError']
@@ -19,7 +20,7 @@ PROFILES = ('hold', 'step', 'sine', 'smooth_move')
 _TWO_PI = 2.0 * math.pi
 
 
-class TrajectoryError(ValueError):
+class TrajectoryError(ConfigurationError):
     """A trajectory parameter or sample time violates its constraint."""
 
 

@@ -11,6 +11,7 @@ import math
 import signal
 import sys
 import time
+import traceback
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
@@ -29,7 +30,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from dualjoint_ros.core.geometry import Geometry, GeometryError
+from dualjoint_ros.core.errors import ConfigurationError, InputError
+from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.parameters import check_value, Param, ParameterError
 from dualjoint_ros.core.safety import CallLateness, InputWatchdog
 from msg_adapters import diagnostic_array, diagnostic_status, MessageError
@@ -68,11 +70,8 @@ _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEG
 
 
 def geometry_from(params):
-    """Return the Geometry held in a parameter dict, as ParameterError if it is invalid."""
-    try:
-        return Geometry(params['geometry.psi'], params['geometry.r'], params['geometry.k'])
-    except GeometryError as error:
-        raise ParameterError(str(error)) from None
+    """Return the Geometry held in a parameter dict (GeometryError if it is invalid)."""
+    return Geometry(params['geometry.psi'], params['geometry.r'], params['geometry.k'])
 
 
 def _descriptor(param):
@@ -107,10 +106,16 @@ class DualJointNode(Node):
             self.declare_parameter(param.name, param.default, _descriptor(param))
         params = {name: check_value(spec, self.get_parameter(name).value)
                   for name, spec in self._specs.items()}
-        self.validate_configuration(params)
+        try:
+            self.validate_configuration(params)
+        except ConfigurationError as error:
+            raise ParameterError(str(error)) from None
         self.params = params
         self.dropped = {}
         self.last_drop = ''
+        self.defects = 0  # exceptions other than bad input raised by a handler: bugs
+        self._defects_at_report = 0
+        self.last_defect = ''
         self.cycles = 0
         self._cycles_at_report = 0
         self._watchdog_lateness = None  # CallLateness of the watchdog timer, if the node has one
@@ -129,7 +134,7 @@ class DualJointNode(Node):
 
     # -- hooks for subclasses ---------------------------------------------------------------
     def validate_configuration(self, params):
-        """Raise ParameterError if this full parameter set cannot configure the node."""
+        """Raise a ConfigurationError if this full parameter set cannot configure the node."""
 
     def apply_parameters(self, changed):
         """Take the changed parameter names (already in self.params) live."""
@@ -181,18 +186,36 @@ class DualJointNode(Node):
         """
         Subscribe so that a bad message is dropped, counted and logged, never raised.
 
-        Drops are counted under the resolved topic name (``subscription.topic_name``), as
-        refused outputs are under ``publisher.topic_name``.
+        Bad input is a message the adapters refuse (MessageError) or a sample the core refuses
+        (InputError): dropped and counted under the resolved topic name
+        (``subscription.topic_name``), as refused outputs are under ``publisher.topic_name``.
+        Any other exception is a defect of the handler, not of the message: reported as one
+        (see :meth:`defect`), never counted as a drop; the node keeps running.
         """
         subscription = None
 
         def guarded(msg):
             try:
                 handler(msg)
-            except (ValueError, ArithmeticError) as error:
+            except (MessageError, InputError) as error:
                 self.drop(topic if subscription is None else subscription.topic_name, error)
+            except Exception as error:  # noqa: BLE001 - a defect, reported as such below
+                self.defect(topic if subscription is None else subscription.topic_name, error)
         subscription = self.create_subscription(msg_type, topic, guarded, qos)
         return subscription
+
+    def defect(self, topic, error):
+        """
+        Report an exception a handler raised on topic: a bug, not bad input.
+
+        Counted apart from drops, logged with its traceback (throttled), and /diagnostics goes
+        to ERROR naming it until a report period passes without one.
+        """
+        self.defects += 1
+        self.last_defect = f'{topic}: {type(error).__name__}: {error}'
+        self.get_logger().error(
+            f'defect in the handler of {topic} (the message is not at fault): '
+            f'{traceback.format_exc()}', throttle_duration_sec=LOG_THROTTLE)
 
     def drop(self, topic, error):
         """Count a dropped input or refused output on topic (resolved name), log it throttled."""
@@ -228,7 +251,7 @@ class DualJointNode(Node):
                     continue
                 candidate[parameter.name] = check_value(spec, parameter.value)
             self.validate_configuration(candidate)
-        except ParameterError as error:
+        except ConfigurationError as error:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
 
@@ -261,6 +284,11 @@ class DualJointNode(Node):
             values['last_drop'] = self.last_drop
         if self._watchdog_lateness is not None:
             values['watchdog_late_max_s'] = self._watchdog_lateness.take()
+        if self.defects:
+            values.update(defects=self.defects, last_defect=self.last_defect)
+        if self.defects > self._defects_at_report:
+            level, message = 'ERROR', f'defect (a bug, not bad input): {self.last_defect}'
+        self._defects_at_report = self.defects
         if level != 'OK':
             self.get_logger().warning(
                 f'{level}: {message}', throttle_duration_sec=LOG_THROTTLE)
@@ -313,7 +341,7 @@ def run(node_classes, args=None):
     try:
         for node_class in node_classes:
             nodes.append(node_class())
-    except (ParameterError, ParameterException) as error:
+    except (ConfigurationError, ParameterException) as error:
         name = node_classes[len(nodes)].__name__
         print(f'{name}: invalid parameter: {error}', file=sys.stderr)
         for node in nodes:

@@ -18,9 +18,9 @@ published as a safe output (header.frame_id ``safe_output``) that answers no sam
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from dualjoint_ros.core.actuator_health import ActuatorHealthMonitor, HealthError
-from dualjoint_ros.core.allocation import allocate, allocate_with_failures, AllocationError, MODES
-from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.actuator_health import ActuatorHealthMonitor
+from dualjoint_ros.core.allocation import allocate, allocate_with_failures, MODES
+from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.signals import ForceCommand
 from dualjoint_ros.nodes.base import (
     DualJointNode,
@@ -43,13 +43,10 @@ FAILED_ACTUATOR_CHOICES = ('none', 'actuator_1', 'actuator_2')
 
 
 def _health(params):
-    """Return the ActuatorHealthMonitor the fault.* parameters describe."""
-    try:
-        return ActuatorHealthMonitor(
-            params['fault.force_tolerance'], params['fault.relative_tolerance'],
-            params['fault.detect_samples'])
-    except HealthError as error:
-        raise ParameterError(str(error)) from None
+    """Return the ActuatorHealthMonitor the fault.* parameters describe (HealthError)."""
+    return ActuatorHealthMonitor(
+        params['fault.force_tolerance'], params['fault.relative_tolerance'],
+        params['fault.detect_samples'])
 
 
 class ForceAllocatorNode(DualJointNode):
@@ -101,11 +98,8 @@ class ForceAllocatorNode(DualJointNode):
         _health(params)
         geometry = geometry_from(params)
         j_1, j_2 = geometry.jacobian(geometry.psi / 2.0)
-        try:
-            allocate(j_1, j_2, geometry.psi / 2.0, 0.0, params['mode'], params['force_limit'],
-                     params['blend_weight'], params['preload_force'])
-        except AllocationError as error:
-            raise ParameterError(str(error)) from None
+        allocate(j_1, j_2, geometry.psi / 2.0, 0.0, params['mode'], params['force_limit'],
+                 params['blend_weight'], params['preload_force'])
 
     def apply_parameters(self, changed):
         """Allocation settings are read at every sample; rebuild the fault monitor if tuned."""

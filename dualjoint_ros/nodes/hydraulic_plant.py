@@ -39,7 +39,6 @@ from dualjoint_ros.core.plant import (
     Disturbance,
     DISTURBANCE_KINDS,
     JointPlant,
-    PlantError,
     SENSOR_FAULT_MODES,
     SensorFault,
 )
@@ -87,29 +86,23 @@ LIVE_PLANT = ('inertia', 'viscous_friction', 'coulomb_friction')
 
 
 def _plant(params):
-    """Return a JointPlant built from the parameters (ParameterError if it refuses them)."""
-    try:
-        return JointPlant(
-            geometry=geometry_from(params), inertia=params['inertia'],
-            viscous_friction=params['viscous_friction'],
-            coulomb_friction=params['coulomb_friction'], force_model=params['force_model'],
-            force_loop_options={'force_limit': params['force_limit']},
-            initial_angle=params['initial_angle'], disturbance=_disturbance(params),
-            length_noise_std=params['sensor.length_noise'],
-            length_quantization=params['sensor.length_quantization'],
-            velocity_noise_std=params['sensor.velocity_noise'],
-            force_noise_std=params['sensor.force_noise'], seed=params['seed'])
-    except PlantError as error:
-        raise ParameterError(str(error)) from None
+    """Return a JointPlant built from the parameters (PlantError if it refuses them)."""
+    return JointPlant(
+        geometry=geometry_from(params), inertia=params['inertia'],
+        viscous_friction=params['viscous_friction'],
+        coulomb_friction=params['coulomb_friction'], force_model=params['force_model'],
+        force_loop_options={'force_limit': params['force_limit']},
+        initial_angle=params['initial_angle'], disturbance=_disturbance(params),
+        length_noise_std=params['sensor.length_noise'],
+        length_quantization=params['sensor.length_quantization'],
+        velocity_noise_std=params['sensor.velocity_noise'],
+        force_noise_std=params['sensor.force_noise'], seed=params['seed'])
 
 
 def _disturbance(params):
-    try:
-        return Disturbance(
-            params['disturbance.kind'], params['disturbance.magnitude'],
-            params['disturbance.start_time'], params['disturbance.frequency_hz'])
-    except PlantError as error:
-        raise ParameterError(str(error)) from None
+    return Disturbance(
+        params['disturbance.kind'], params['disturbance.magnitude'],
+        params['disturbance.start_time'], params['disturbance.frequency_hz'])
 
 
 class HydraulicPlantNode(DualJointNode):
@@ -196,14 +189,11 @@ class HydraulicPlantNode(DualJointNode):
     def validate_configuration(self, params):
         """Build the plant, disturbance and faults the parameters describe (core names errors)."""
         _plant(params)
-        try:
-            for index in (1, 2):
-                SensorFault(params[f'fault.sensor_{index}.mode'],
-                            params[f'fault.sensor_{index}.magnitude'])
-                ActuatorFault(params[f'fault.actuator_{index}.mode'],
-                              params[f'fault.actuator_{index}.magnitude'])
-        except PlantError as error:
-            raise ParameterError(f'fault.*: {error}') from None
+        for index in (1, 2):
+            SensorFault(params[f'fault.sensor_{index}.mode'],
+                        params[f'fault.sensor_{index}.magnitude'])
+            ActuatorFault(params[f'fault.actuator_{index}.mode'],
+                          params[f'fault.actuator_{index}.magnitude'])
 
     def apply_parameters(self, changed):
         """Apply live changes to the running simulation, keeping its state."""

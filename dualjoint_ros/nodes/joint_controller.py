@@ -21,13 +21,12 @@ from trajectory_msgs.msg import JointTrajectory
 from dualjoint_ros.core.control_law import (
     AppliedTorqueMonitor,
     CONTROLLER_TYPES,
-    ControllerConfigError,
     DEFAULT_OMEGA_A,
     DEFAULT_PD_POLE,
     DEFAULT_PID_POLE,
     JointController,
 )
-from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.signals import EffortCommand
 from dualjoint_ros.nodes.base import DualJointNode, INPUT_TIMEOUT, LOOP_QOS, run
 from msg_adapters import effort_to_msg, joint_reading_from_msg, reference_from_msg, stamp_to_ns
@@ -101,10 +100,7 @@ class JointControllerNode(DualJointNode):
 
     def validate_configuration(self, params):
         """Refuse settings the controller refuses (it names the setting and its range)."""
-        try:
-            JointController(**_controller_settings(params), sample_period=NOMINAL_PERIOD)
-        except ControllerConfigError as error:
-            raise ParameterError(str(error)) from None
+        JointController(**_controller_settings(params), sample_period=NOMINAL_PERIOD)
 
     def apply_parameters(self, changed):
         """Reconfigure the controller live; bumpless (see JointController)."""

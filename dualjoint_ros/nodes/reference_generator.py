@@ -16,9 +16,9 @@ A live change of any profile parameter restarts the profile at that moment, so
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
-from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
-from dualjoint_ros.core.trajectory import DemoSequence, PROFILES, ReferenceProfile, TrajectoryError
+from dualjoint_ros.core.trajectory import DemoSequence, PROFILES, ReferenceProfile
 from dualjoint_ros.nodes.base import DualJointNode, LOOP_QOS, run
 from msg_adapters import reference_to_msg
 
@@ -27,16 +27,13 @@ CLOCK_QOS = 10
 
 
 def _profile(params):
-    """Return the profile the parameters describe (ParameterError if refused)."""
-    try:
-        if params['profile'] == DEMO:
-            return DemoSequence(initial_angle=params['offset'],
-                                target=params['offset'] + params['amplitude'])
-        return ReferenceProfile(
-            params['profile'], params['offset'], params['amplitude'], params['frequency_hz'],
-            0.0, params['duration'])
-    except TrajectoryError as error:
-        raise ParameterError(str(error)) from None
+    """Return the profile the parameters describe (TrajectoryError if refused)."""
+    if params['profile'] == DEMO:
+        return DemoSequence(initial_angle=params['offset'],
+                            target=params['offset'] + params['amplitude'])
+    return ReferenceProfile(
+        params['profile'], params['offset'], params['amplitude'], params['frequency_hz'],
+        0.0, params['duration'])
 
 
 class ReferenceGeneratorNode(DualJointNode):

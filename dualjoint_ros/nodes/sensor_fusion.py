@@ -12,13 +12,12 @@ afresh, so that a restarted run repeats the first.
 
 from sensor_msgs.msg import JointState
 
-from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.sensing import (
     DEFAULT_VELOCITY_CUTOFF_HZ,
     DEFAULT_VELOCITY_METHOD,
     FilteredDifference,
     fused_velocity,
-    SensingError,
     SensorFaultMonitor,
     VELOCITY_METHODS,
 )
@@ -35,20 +34,14 @@ from msg_adapters import actuator_reading_from_msg, joint_reading_to_msg, stamp_
 
 
 def _monitor(params):
-    """Return the SensorFaultMonitor the parameters describe (ParameterError if refused)."""
-    try:
-        return SensorFaultMonitor(params['disagreement_threshold'], params['fault.detect_samples'],
-                                  params['fault.recover_samples'])
-    except SensingError as error:
-        raise ParameterError(str(error)) from None
+    """Return the SensorFaultMonitor the parameters describe (SensingError if refused)."""
+    return SensorFaultMonitor(params['disagreement_threshold'], params['fault.detect_samples'],
+                              params['fault.recover_samples'])
 
 
 def _difference(params):
     """Return the filtered finite difference the parameters describe."""
-    try:
-        return FilteredDifference(params['velocity_cutoff_hz'])
-    except SensingError as error:
-        raise ParameterError(str(error)) from None
+    return FilteredDifference(params['velocity_cutoff_hz'])
 
 
 class SensorFusionNode(DualJointNode):

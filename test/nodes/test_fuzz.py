@@ -370,6 +370,7 @@ class Harness:
         on_topic, total, start = self.drops(topic), self.drops(), len(self.sent)
         self.callbacks[topic](msg)
         added_on_topic, added = self.drops(topic) - on_topic, self.drops() - total
+        assert self.node.defects == 0, (topic, msg, self.node.last_defect)  # bad input: drops
         dropped = self.node.dropped
         self.delivered += 1
         if refuse:
