@@ -118,14 +118,14 @@ class Probe:
 
     def collect(self, msg_type, topic, qos=None):
         """Subscribe and return the list the messages are appended to."""
-        from dualjoint_ros.nodes.base import LOOP_QOS
+        from dualjoint_ros.nodes.qos import LOOP_QOS
 
         received = []
         self.node.create_subscription(msg_type, topic, received.append, qos or LOOP_QOS)
         return received
 
     def publisher(self, msg_type, topic, qos=None):
-        from dualjoint_ros.nodes.base import LOOP_QOS
+        from dualjoint_ros.nodes.qos import LOOP_QOS
 
         return self.node.create_publisher(msg_type, topic, qos or LOOP_QOS)
 

@@ -22,14 +22,10 @@ from dualjoint_ros.core.actuator_health import ActuatorHealthMonitor
 from dualjoint_ros.core.allocation import allocate, allocate_with_failures, MODES
 from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.signals import ForceCommand
-from dualjoint_ros.nodes.base import (
-    DualJointNode,
-    geometry_from,
-    GEOMETRY_PARAMS,
-    INPUT_TIMEOUT,
-    LOOP_QOS,
-    run,
-)
+from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.node_parameters import geometry_from, GEOMETRY_PARAMS, INPUT_TIMEOUT
+from dualjoint_ros.nodes.process import run
+from dualjoint_ros.nodes.qos import LOOP_QOS
 from msg_adapters import (
     actuator_reading_from_msg,
     effort_from_msg,
@@ -76,14 +72,21 @@ class ForceAllocatorNode(DualJointNode):
         INPUT_TIMEOUT,
     )
 
-    def __init__(self, **kwargs):
-        """Declare parameters, then the force publisher, the two inputs and the watchdog."""
-        super().__init__(**kwargs)
-        self.geometry = geometry_from(self.params)
+    def build(self, params):
+        """Return (geometry, fault monitor), the allocation settings checked by the core."""
+        health = _health(params)
+        geometry = geometry_from(params)
+        j_1, j_2 = geometry.jacobian(geometry.psi / 2.0)
+        allocate(j_1, j_2, geometry.psi / 2.0, 0.0, params['mode'], params['force_limit'],
+                 params['blend_weight'], params['preload_force'])
+        return geometry, health
+
+    def configure_node(self, built):
+        """Take the geometry and monitor, then the publisher, the two inputs and the watchdog."""
+        self.geometry, self.health = built
         self.command_input = self.make_watchdog()
         self.saturations = 0
         self.weak_arm = 0
-        self.health = _health(self.params)
         self.sent = (0.0, 0.0)  # the last forces sent: held by the plant until its next sample
         self.safe = True  # zero forces (watchdog or a safe effort command) until an allocation
         self.measured_stamp_ns = None
@@ -93,18 +96,10 @@ class ForceAllocatorNode(DualJointNode):
         self.create_service(Trigger, '~/clear_actuator_faults', self.on_clear_faults)
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
-    def validate_configuration(self, params):
-        """Check the allocation settings with the core (it names the bad one)."""
-        _health(params)
-        geometry = geometry_from(params)
-        j_1, j_2 = geometry.jacobian(geometry.psi / 2.0)
-        allocate(j_1, j_2, geometry.psi / 2.0, 0.0, params['mode'], params['force_limit'],
-                 params['blend_weight'], params['preload_force'])
-
-    def apply_parameters(self, changed):
-        """Allocation settings are read at every sample; rebuild the fault monitor if tuned."""
+    def apply_parameters(self, changed, built):
+        """Allocation settings are read at every sample; a tuned fault monitor is the new one."""
         if any(name.startswith('fault.') and name != 'fault.auto_detect' for name in changed):
-            self.health = _health(self.params)
+            self.health = built[1]
         self.command_input.set_timeout(self.params['input_timeout'])
 
     def on_effort(self, msg):

@@ -43,15 +43,11 @@ from dualjoint_ros.core.plant import (
     SensorFault,
 )
 from dualjoint_ros.core.signals import ActuatorReading, JointReading
-from dualjoint_ros.nodes.base import (
-    DualJointNode,
-    geometry_from,
-    GEOMETRY_PARAMS,
-    INPUT_TIMEOUT,
-    LOG_THROTTLE,
-    run,
-    SAMPLE_QOS,
-)
+from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.guarded_io import LOG_THROTTLE
+from dualjoint_ros.nodes.node_parameters import geometry_from, GEOMETRY_PARAMS, INPUT_TIMEOUT
+from dualjoint_ros.nodes.process import run
+from dualjoint_ros.nodes.qos import CLOCK_QOS, SAMPLE_QOS
 from msg_adapters import (
     actuator_reading_to_msg,
     force_command_from_msg,
@@ -77,7 +73,6 @@ FAULT_PARAMS = tuple(
     ))
 
 LOCKSTEP_CHECK_PERIOD = 0.1  # s (wall): re-send / timeout check while lockstep waits
-CLOCK_QOS = 10
 MAX_CATCH_UP = 0.25  # s: a longer stall (a debugger, a suspended process) is not replayed
 TICK_SLACK = 0.25  # periods: a tick at most this far ahead of the simulation publishes it as is
 
@@ -153,10 +148,18 @@ class HydraulicPlantNode(DualJointNode):
         INPUT_TIMEOUT,
     ) + FAULT_PARAMS
 
-    def __init__(self, **kwargs):
-        """Declare parameters, build the plant, then the publishers, input and stepping."""
-        super().__init__(**kwargs)
-        self.plant = _plant(self.params)
+    def build(self, params):
+        """Return the plant, its disturbance and faults checked (the core names errors)."""
+        for index in (1, 2):
+            SensorFault(params[f'fault.sensor_{index}.mode'],
+                        params[f'fault.sensor_{index}.magnitude'])
+            ActuatorFault(params[f'fault.actuator_{index}.mode'],
+                          params[f'fault.actuator_{index}.magnitude'])
+        return _plant(params)
+
+    def configure_node(self, built):
+        """Take the plant, then the publishers, the input and the stepping."""
+        self.plant = built
         self._apply_faults()
         self.period = 1.0 / self.params['rate_hz']
         self.command = (0.0, 0.0)
@@ -186,22 +189,13 @@ class HydraulicPlantNode(DualJointNode):
         else:
             self.timer = self.create_timer(self.period, self.on_timer)
 
-    def validate_configuration(self, params):
-        """Build the plant, disturbance and faults the parameters describe (core names errors)."""
-        _plant(params)
-        for index in (1, 2):
-            SensorFault(params[f'fault.sensor_{index}.mode'],
-                        params[f'fault.sensor_{index}.magnitude'])
-            ActuatorFault(params[f'fault.actuator_{index}.mode'],
-                          params[f'fault.actuator_{index}.magnitude'])
-
-    def apply_parameters(self, changed):
+    def apply_parameters(self, changed, built):
         """Apply live changes to the running simulation, keeping its state."""
         plant, params = self.plant, self.params
         for name in LIVE_PLANT:
             setattr(plant, name, params[name])
         if any(name.startswith('disturbance.') for name in changed):
-            plant.set_disturbance(_disturbance(params))
+            plant.set_disturbance(built.disturbance)
         if any(name.startswith('fault.') for name in changed):
             self._apply_faults()
         self.command_input.set_timeout(params['input_timeout'])

@@ -28,7 +28,10 @@ from dualjoint_ros.core.control_law import (
 )
 from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.signals import EffortCommand
-from dualjoint_ros.nodes.base import DualJointNode, INPUT_TIMEOUT, LOOP_QOS, run
+from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.node_parameters import INPUT_TIMEOUT
+from dualjoint_ros.nodes.process import run
+from dualjoint_ros.nodes.qos import LOOP_QOS
 from msg_adapters import effort_to_msg, joint_reading_from_msg, reference_from_msg, stamp_to_ns
 
 MAX_EXTRAPOLATION = 0.05  # s beyond the preview's last point; later, the reference is held
@@ -76,12 +79,14 @@ class JointControllerNode(DualJointNode):
         INPUT_TIMEOUT,
     )
 
-    def __init__(self, **kwargs):
-        """Declare parameters, then the effort publisher, the two inputs and the watchdog."""
-        super().__init__(**kwargs)
-        self.controller = JointController(
-            **_controller_settings(self.params), sample_period=NOMINAL_PERIOD)
-        self.applied = AppliedTorqueMonitor(self.params['anti_windup.torque_tolerance'])
+    def build(self, params):
+        """Return the controller and anti-windup monitor (the core names a refused setting)."""
+        return (JointController(**_controller_settings(params), sample_period=NOMINAL_PERIOD),
+                AppliedTorqueMonitor(params['anti_windup.torque_tolerance']))
+
+    def configure_node(self, built):
+        """Take the controller, then the effort publisher, the two inputs and the watchdog."""
+        self.controller, self.applied = built
         self.held_samples = 0
         self.state_input = self.make_watchdog()
         self.reference_input = self.make_watchdog()
@@ -98,12 +103,8 @@ class JointControllerNode(DualJointNode):
         self.subscribe(JointState, 'joint/state', self.on_state)
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
-    def validate_configuration(self, params):
-        """Refuse settings the controller refuses (it names the setting and its range)."""
-        JointController(**_controller_settings(params), sample_period=NOMINAL_PERIOD)
-
-    def apply_parameters(self, changed):
-        """Reconfigure the controller live; bumpless (see JointController)."""
+    def apply_parameters(self, changed, built):
+        """Reconfigure the running controller live, keeping its state; bumpless."""
         settings = {SETTINGS[name]: self.params[name] for name in changed if name in SETTINGS}
         if settings:
             self.controller.configure(**settings)

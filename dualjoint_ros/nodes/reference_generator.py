@@ -19,11 +19,12 @@ from trajectory_msgs.msg import JointTrajectory
 from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
 from dualjoint_ros.core.trajectory import DemoSequence, PROFILES, ReferenceProfile
-from dualjoint_ros.nodes.base import DualJointNode, LOOP_QOS, run
+from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.process import run
+from dualjoint_ros.nodes.qos import CLOCK_QOS, LOOP_QOS
 from msg_adapters import reference_to_msg
 
 DEMO = 'demo'
-CLOCK_QOS = 10
 
 
 def _profile(params):
@@ -58,10 +59,13 @@ class ReferenceGeneratorNode(DualJointNode):
               high=2000.0, read_only=True),
     )
 
-    def __init__(self, **kwargs):
-        """Declare parameters, then the publisher and the publication timer."""
-        super().__init__(**kwargs)
-        self.profile = _profile(self.params)
+    def build(self, params):
+        """Return the reference profile (the trajectory core names a refused setting)."""
+        return _profile(params)
+
+    def configure_node(self, built):
+        """Take the profile, then the publisher and the publication timer."""
+        self.profile = built
         self.start_ns = self.now_ns()
         self.last_point = None
         self.publisher = self.create_publisher(JointTrajectory, 'joint/reference', LOOP_QOS)
@@ -74,13 +78,9 @@ class ReferenceGeneratorNode(DualJointNode):
         else:
             self.create_timer(self.period_ns * 1e-9, self.on_timer)
 
-    def validate_configuration(self, params):
-        """Refuse profile settings the trajectory core refuses."""
-        _profile(params)
-
-    def apply_parameters(self, changed):
+    def apply_parameters(self, changed, built):
         """Restart the (new) profile now."""
-        self.profile = _profile(self.params)
+        self.profile = built
         self.start_ns = self.now_ns()
 
     def preview(self, now_ns):

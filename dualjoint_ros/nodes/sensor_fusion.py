@@ -22,14 +22,10 @@ from dualjoint_ros.core.sensing import (
     VELOCITY_METHODS,
 )
 from dualjoint_ros.core.signals import JointReading
-from dualjoint_ros.nodes.base import (
-    DualJointNode,
-    geometry_from,
-    GEOMETRY_PARAMS,
-    INPUT_TIMEOUT,
-    LOOP_QOS,
-    run,
-)
+from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.node_parameters import geometry_from, GEOMETRY_PARAMS, INPUT_TIMEOUT
+from dualjoint_ros.nodes.process import run
+from dualjoint_ros.nodes.qos import LOOP_QOS
 from msg_adapters import actuator_reading_from_msg, joint_reading_to_msg, stamp_to_ns
 
 
@@ -67,10 +63,13 @@ class SensorFusionNode(DualJointNode):
         INPUT_TIMEOUT,
     )
 
-    def __init__(self, **kwargs):
-        """Declare parameters, then the joint/state publisher and actuators/state input."""
-        super().__init__(**kwargs)
-        self._configure(self.params)
+    def build(self, params):
+        """Return (geometry, fault monitor, velocity filter); the core names a refused one."""
+        return geometry_from(params), _monitor(params), _difference(params)
+
+    def configure_node(self, built):
+        """Take the built objects, then the joint/state publisher and actuators/state input."""
+        self.geometry, self.monitor, self.difference = built
         self.input = self.make_watchdog()
         self.last_result = None
         self.last_stamp_ns = None
@@ -78,22 +77,12 @@ class SensorFusionNode(DualJointNode):
         self.publisher = self.create_publisher(JointState, 'joint/state', LOOP_QOS)
         self.subscribe(JointState, 'actuators/state', self.on_actuators)
 
-    def _configure(self, params):
-        self.geometry = geometry_from(params)
-        self.monitor = _monitor(params)
-        self.difference = _difference(params)
-
-    def validate_configuration(self, params):
-        """Refuse monitor or filter settings the core refuses."""
-        _monitor(params)
-        _difference(params)
-
-    def apply_parameters(self, changed):
-        """Rebuild the monitor or the filter when their settings change."""
+    def apply_parameters(self, changed, built):
+        """Take the new monitor or filter when their settings change."""
         if changed & {'disagreement_threshold', 'fault.detect_samples', 'fault.recover_samples'}:
-            self.monitor = _monitor(self.params)
+            self.monitor = built[1]
         if 'velocity_cutoff_hz' in changed:
-            self.difference = _difference(self.params)
+            self.difference = built[2]
         self.input.set_timeout(self.params['input_timeout'])
 
     def on_actuators(self, msg):

@@ -6,10 +6,10 @@ remapping and ``ros2 param`` address each node as before; only the transport bet
 stays inside one process.  The separate-process layout (scripts/start_system.sh) is the default.
 """
 
-from dualjoint_ros.nodes.base import run
 from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
 from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
 from dualjoint_ros.nodes.joint_controller import JointControllerNode
+from dualjoint_ros.nodes.process import run
 from dualjoint_ros.nodes.reference_generator import ReferenceGeneratorNode
 from dualjoint_ros.nodes.sensor_fusion import SensorFusionNode
 

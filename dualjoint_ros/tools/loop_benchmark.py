@@ -38,10 +38,10 @@ from rclpy.utilities import get_rmw_implementation_identifier
 import yaml
 
 from dualjoint_ros.core.metrics import percentile
-from dualjoint_ros.nodes.base import DIAGNOSTICS_PERIOD
 from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
 from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
 from dualjoint_ros.nodes.joint_controller import JointControllerNode
+from dualjoint_ros.nodes.node_diagnostics import DIAGNOSTICS_PERIOD
 from dualjoint_ros.nodes.reference_generator import ReferenceGeneratorNode
 from dualjoint_ros.nodes.sensor_fusion import SensorFusionNode
 from dualjoint_ros.tools.processes import ProcessGroup

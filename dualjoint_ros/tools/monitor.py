@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.metrics import tracking_summary
-from dualjoint_ros.nodes.base import LOOP_QOS
+from dualjoint_ros.nodes.qos import LOOP_QOS
 from msg_adapters import (
     force_command_from_msg,
     joint_reading_from_msg,

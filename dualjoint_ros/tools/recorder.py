@@ -61,7 +61,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 import yaml
 
-from dualjoint_ros.nodes.base import DIAGNOSTICS_QOS, LOOP_QOS, SAMPLE_QOS
+from dualjoint_ros.nodes.qos import DIAGNOSTICS_QOS, LOOP_QOS, SAMPLE_QOS
 
 BAG_VERSION = 8  # rosbag2 metadata version of Jazzy's ros2 bag
 ROS_DISTRO = 'jazzy'

@@ -9,7 +9,7 @@ arrives before the next sample is due, a miss otherwise; latency = arrival time 
 sample was sent, also of an answer to the previous sample that came too late; timer jitter:
 core.metrics.LoopTiming) and reports the same /diagnostics keys once a steady second.
 No computation anywhere: what it measures is rclpy, the executor and DDS alone, with the same
-QoS (LOOP_QOS) and the same executor and spin loop (``dualjoint_ros.nodes.base.run``) as the
+QoS (LOOP_QOS) and the same executor and spin loop (``dualjoint_ros.nodes.process.run``) as the
 system.
 
     relay_ring --layout composed --rate 1000            # all four nodes in one process
@@ -28,7 +28,9 @@ from std_msgs.msg import Header
 
 from dualjoint_ros.core.metrics import LoopTiming
 from dualjoint_ros.core.parameters import ParameterError
-from dualjoint_ros.nodes.base import DIAGNOSTICS_PERIOD, DIAGNOSTICS_QOS, LOOP_QOS, run
+from dualjoint_ros.nodes.node_diagnostics import DIAGNOSTICS_PERIOD
+from dualjoint_ros.nodes.process import run
+from dualjoint_ros.nodes.qos import DIAGNOSTICS_QOS, LOOP_QOS
 from msg_adapters import (
     ACTUATOR_NAMES,
     diagnostic_array,

@@ -30,7 +30,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 import yaml
 
-from dualjoint_ros.nodes.base import LOOP_QOS
+from dualjoint_ros.nodes.qos import LOOP_QOS
 from dualjoint_ros.tools import recorder
 from dualjoint_ros.tools.recorder import bag_qos, BagWriter, MCAP_END, repair, TOPICS
 

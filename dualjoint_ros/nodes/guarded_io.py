@@ -1,0 +1,81 @@
+"""
+Guarded I/O of a node: bad input dropped and counted, bugs reported as defects, outputs checked.
+
+A message the adapters refuse (MessageError) or a sample the core refuses (InputError) is bad
+input: dropped, counted under the resolved topic name and logged, throttled.  Any other
+exception a handler raises is a defect of the handler, not of the message: counted apart,
+logged with its traceback (throttled), ERROR on /diagnostics (see node_diagnostics), and the
+node keeps running.  An output the adapters refuse to build (non-finite) is counted, never sent.
+"""
+
+import traceback
+
+from dualjoint_ros.core.errors import InputError
+from dualjoint_ros.nodes.qos import LOOP_QOS
+from msg_adapters import MessageError
+
+__all__ = ['GuardedIO', 'LOG_THROTTLE']
+
+LOG_THROTTLE = 2.0  # s between repeats of one log message
+
+
+class GuardedIO:
+    """Mixin of DualJointNode: guarded subscriptions, checked publishing, their accounting."""
+
+    def _start_accounting(self):
+        self._messages = {}
+        self.dropped = {}
+        self.last_drop = ''
+        self.defects = 0  # exceptions other than bad input raised by a handler: bugs
+        self.last_defect = ''
+
+    def subscribe(self, msg_type, topic, handler, qos=LOOP_QOS):
+        """
+        Subscribe so that a bad message is dropped, counted and logged, never raised.
+
+        Drops are counted under the resolved topic name (``subscription.topic_name``), as
+        refused outputs are under ``publisher.topic_name``; any exception other than bad
+        input is reported as a defect (:meth:`defect`), never counted as a drop.
+        """
+        subscription = None
+
+        def guarded(msg):
+            try:
+                handler(msg)
+            except (MessageError, InputError) as error:
+                self.drop(topic if subscription is None else subscription.topic_name, error)
+            except Exception as error:  # noqa: BLE001 - a defect, reported as such
+                self.defect(topic if subscription is None else subscription.topic_name, error)
+        subscription = self.create_subscription(msg_type, topic, guarded, qos)
+        return subscription
+
+    def drop(self, topic, error):
+        """Count a dropped input or refused output on topic (resolved name), log it throttled."""
+        self.dropped[topic] = self.dropped.get(topic, 0) + 1
+        self.last_drop = f'{topic}: {error}'
+        self.get_logger().warning(
+            f'dropped message on {topic}: {error}', throttle_duration_sec=LOG_THROTTLE)
+
+    def defect(self, topic, error):
+        """Report an exception a handler raised on topic: a bug, not bad input."""
+        self.defects += 1
+        self.last_defect = f'{topic}: {type(error).__name__}: {error}'
+        self.get_logger().error(
+            f'defect in the handler of {topic} (the message is not at fault): '
+            f'{traceback.format_exc()}', throttle_duration_sec=LOG_THROTTLE)
+
+    def publish(self, publisher, build, *args):
+        """
+        Publish build(*args); a refused (non-finite) message is counted, never sent.
+
+        Each publisher's message is built once and refilled afterwards (``msg=`` of the
+        msg_adapters builders).
+        """
+        try:
+            msg = build(*args, msg=self._messages.get(publisher))
+        except MessageError as error:
+            self.drop(publisher.topic_name, error)
+            return False
+        self._messages[publisher] = msg
+        publisher.publish(msg)
+        return True

@@ -1,0 +1,67 @@
+"""
+/diagnostics of a node: one status at 1 Hz on the steady clock, with the shared key/values.
+
+Every node reports its achieved rate, its drops, its defects (ERROR while they keep coming)
+and, if it has a watchdog, how late the watchdog ran; the node adds its own level, message and
+values (``diagnostic_report``).
+"""
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+
+from dualjoint_ros.nodes.guarded_io import LOG_THROTTLE
+from dualjoint_ros.nodes.qos import DIAGNOSTICS_QOS
+from msg_adapters import diagnostic_array, diagnostic_status
+
+__all__ = ['DIAGNOSTICS_PERIOD', 'NodeDiagnostics']
+
+DIAGNOSTICS_PERIOD = 1.0
+
+
+class NodeDiagnostics:
+    """Mixin of DualJointNode: the /diagnostics publisher and its steady-clock timer."""
+
+    def _start_diagnostics(self):
+        self.cycles = 0
+        self._cycles_at_report = 0
+        self._defects_at_report = 0
+        self._watchdog_lateness = None  # CallLateness of the watchdog timer, if the node has one
+        self._diagnostics = self.create_publisher(
+            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        # Diagnostics run on the steady clock: under use_sim_time they must keep coming even
+        # when simulated time stands still.
+        self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_report_steady_ns = self._steady_clock.now().nanoseconds
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics,
+                          clock=self._steady_clock)
+        ns = self.get_namespace()
+        self.hardware_id = 'dualjoint' + ('' if ns == '/' else ns)
+
+    def node_status(self, now_ns):
+        """Return (level, message, values) of the node: its own diagnostic_report."""
+        return self.diagnostic_report(now_ns)
+
+    def _publish_diagnostics(self):
+        steady = self._steady_clock.now().nanoseconds
+        elapsed = (steady - self._last_report_steady_ns) * 1e-9
+        rate = (self.cycles - self._cycles_at_report) / elapsed if elapsed > 0 else 0.0
+        self._last_report_steady_ns, self._cycles_at_report = steady, self.cycles
+        now = self.now_ns()
+        level, message, values = self.node_status(now)
+        values = {'achieved_rate_hz': rate, **values,
+                  'dropped_messages': sum(self.dropped.values())}
+        if self.last_drop:
+            values['last_drop'] = self.last_drop
+        if self._watchdog_lateness is not None:
+            values['watchdog_late_max_s'] = self._watchdog_lateness.take()
+        if self.defects:
+            values.update(defects=self.defects, last_defect=self.last_defect)
+        if self.defects > self._defects_at_report:
+            level, message = 'ERROR', f'defect (a bug, not bad input): {self.last_defect}'
+        self._defects_at_report = self.defects
+        if level != 'OK':
+            self.get_logger().warning(
+                f'{level}: {message}', throttle_duration_sec=LOG_THROTTLE)
+        status = diagnostic_status(
+            self.get_fully_qualified_name(), self.hardware_id, level, message, values)
+        self._diagnostics.publish(diagnostic_array(now or steady, [status]))

@@ -1,0 +1,70 @@
+"""
+Process start-up of dualjoint_ros executables: init, build the node(s), spin, stop cleanly.
+
+One class per executable; several for the composed runner, all on one EventsExecutor.  SIGINT
+and SIGTERM end the spin loop between callbacks (rclpy's own handlers are not installed: they
+shut the context down under a running callback), and the process exits with code 0.
+"""
+
+import signal
+import sys
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from dualjoint_ros.core.errors import ConfigurationError
+
+__all__ = ['run', 'spin', 'StopRequest']
+
+
+class StopRequest:
+    """Set by SIGINT or SIGTERM; the spin loop finishes its callback, then stops cleanly."""
+
+    def __init__(self):
+        self.requested = False
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self._request)
+
+    def _request(self, signum, frame):
+        self.requested = True
+
+
+def spin(nodes, stop):
+    """Spin nodes on one EventsExecutor until stop is requested; always clean up."""
+    executor = EventsExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        # spin_once in a loop: EventsExecutor.spin() was seen not to return after shutdown.
+        while not stop.requested and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for node in nodes:
+            executor.remove_node(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def run(node_classes, args=None):
+    """Entry point of an executable: init, build the node(s), refusing bad parameters, spin."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopRequest()
+    nodes = []
+    try:
+        for node_class in node_classes:
+            nodes.append(node_class())
+    except (ConfigurationError, ParameterException) as error:
+        name = node_classes[len(nodes)].__name__
+        print(f'{name}: invalid parameter: {error}', file=sys.stderr)
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        sys.exit(1)
+    for node in nodes:
+        node.get_logger().info(f'{node.get_fully_qualified_name()} running')
+    spin(nodes, stop)

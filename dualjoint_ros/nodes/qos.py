@@ -1,0 +1,24 @@
+"""
+The QoS profiles of dualjoint_ros topics, shared by the nodes and the tools that listen to them.
+
+Loop topics are reliable so that `ros2 topic echo`, the recorder and lockstep never lose a
+sample on one host, with keep-last depth 1 so that a late sample is replaced, never queued.
+The plant's sample publishers keep the last SAMPLE_HISTORY samples for resending: with a
+history of one, a sample a reader lost in transport (seen once under load) is replaced by the
+next before it can be resent.  Readers keep depth 1; a resent sample reaching a node after a
+newer one is answered with its own (old) stamp, which the plant ignores.
+"""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = ['CLOCK_QOS', 'DIAGNOSTICS_QOS', 'LOOP_QOS', 'SAMPLE_HISTORY', 'SAMPLE_QOS']
+
+LOOP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE)
+SAMPLE_HISTORY = 10
+SAMPLE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_HISTORY,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+DIAGNOSTICS_QOS = 10
+CLOCK_QOS = 10
