@@ -2,8 +2,10 @@
 # Start the whole dualjoint_ros system, each node its own process, in the background.
 #
 #   scripts/start_system.sh [--params-file FILE]... [--namespace NS] [--log-dir DIR]
-#                           [--nodes "hydraulic_plant sensor_fusion ..."]
+#                           [--nodes "hydraulic_plant sensor_fusion ..."] [--managed]
 #
+# With --managed every node starts with autostart:=false and waits unconfigured for a
+# lifecycle manager (scripts/bring_up.sh); without it each node walks itself to active.
 # One log per node in the log directory (default run_output/logs) and their PIDs in
 # <log dir>/pids.  Ctrl-C or SIGTERM stops every node (SIGINT, then SIGKILL after 5 s) and
 # leaves no process behind.  Uses `ros2 run` where the ros2 command exists, the installed
@@ -19,7 +21,8 @@ while [ $# -gt 0 ]; do
     --namespace) ros_args+=(-r "__ns:=$2"); shift 2 ;;
     --log-dir) log_dir=$2; shift 2 ;;
     --nodes) nodes=$2; shift 2 ;;
-    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    --managed) ros_args+=(-p autostart:=false); shift ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
     *) echo "start_system.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done

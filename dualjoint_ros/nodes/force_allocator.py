@@ -49,6 +49,7 @@ class ForceAllocatorNode(DualJointNode):
     """Split the commanded joint torque between the two actuators."""
 
     NODE_NAME = 'force_allocator'
+    INACTIVE_OUTPUT = 'zero forces (valves centred) sent as a safe output on deactivation'
     PARAMS = GEOMETRY_PARAMS + (
         Param('mode', 'two_norm', 'Allocation: minimum 2-norm (eq. 8), minimum infinity-norm '
               '(eq. 9), blend of the two, or 2-norm plus null-space preload (eq. 10)',
@@ -90,11 +91,16 @@ class ForceAllocatorNode(DualJointNode):
         self.sent = (0.0, 0.0)  # the last forces sent: held by the plant until its next sample
         self.safe = True  # zero forces (watchdog or a safe effort command) until an allocation
         self.measured_stamp_ns = None
-        self.publisher = self.create_publisher(JointState, 'actuators/force_command', LOOP_QOS)
+        self.publisher = self.create_lifecycle_publisher(
+            JointState, 'actuators/force_command', LOOP_QOS)
         self.subscribe(JointState, 'joint/effort_command', self.on_effort)
         self.subscribe(JointState, 'actuators/state', self.on_actuators)
         self.create_service(Trigger, '~/clear_actuator_faults', self.on_clear_faults)
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
+
+    def deactivate_node(self):
+        """Inactive: zero forces (valves centred) now, as a safe output."""
+        self._zero_forces(self.now_ns())
 
     def apply_parameters(self, changed, built):
         """Allocation settings are read at every sample; a tuned fault monitor is the new one."""

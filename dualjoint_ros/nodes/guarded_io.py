@@ -35,11 +35,14 @@ class GuardedIO:
 
         Drops are counted under the resolved topic name (``subscription.topic_name``), as
         refused outputs are under ``publisher.topic_name``; any exception other than bad
-        input is reported as a defect (:meth:`defect`), never counted as a drop.
+        input is reported as a defect (:meth:`defect`), never counted as a drop.  While the
+        node is not active (lifecycle) its inputs are ignored.
         """
         subscription = None
 
         def guarded(msg):
+            if not self.active:  # an inactive node's loop role is stopped: inputs ignored
+                return
             try:
                 handler(msg)
             except (MessageError, InputError) as error:

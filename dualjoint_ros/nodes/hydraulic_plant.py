@@ -104,6 +104,7 @@ class HydraulicPlantNode(DualJointNode):
     """Simulate the joint at a fixed rate and serve its sensors like hardware."""
 
     NODE_NAME = 'hydraulic_plant'
+    INACTIVE_OUTPUT = 'valves centred (zero force), simulation held, no samples'
     PARAMS = GEOMETRY_PARAMS + (
         Param('rate_hz', 500.0, 'Sample rate of the plant, the rate of the whole loop', 'Hz',
               low=10.0, high=5000.0, read_only=True),
@@ -155,6 +156,9 @@ class HydraulicPlantNode(DualJointNode):
                         params[f'fault.sensor_{index}.magnitude'])
             ActuatorFault(params[f'fault.actuator_{index}.mode'],
                           params[f'fault.actuator_{index}.magnitude'])
+        if params['lockstep'] and self.sim_time:
+            raise ParameterError('lockstep: the plant publishes /clock itself; start it '
+                                 'without use_sim_time (only the other nodes use it)')
         return _plant(params)
 
     def configure_node(self, built):
@@ -172,22 +176,34 @@ class HydraulicPlantNode(DualJointNode):
         self.link_random = random.Random(self.params['seed'])
         self.link_dropped = 0
         self.delayed = deque()
-        self.state_publisher = self.create_publisher(JointState, 'actuators/state', SAMPLE_QOS)
-        self.truth_publisher = self.create_publisher(JointState, 'joint/true_state', SAMPLE_QOS)
+        self.state_publisher = self.create_lifecycle_publisher(
+            JointState, 'actuators/state', SAMPLE_QOS)
+        self.truth_publisher = self.create_lifecycle_publisher(
+            JointState, 'joint/true_state', SAMPLE_QOS)
         self.subscribe(JointState, 'actuators/force_command', self.on_force_command)
         self.lockstep = self.params['lockstep']
         if self.lockstep:
-            if self.sim_time:
-                raise ParameterError('lockstep: the plant publishes /clock itself; start it '
-                                     'without use_sim_time (only the other nodes use it)')
             self.clock_publisher = self.create_publisher(Clock, '/clock', CLOCK_QOS)
             self.sim_ns = 0
             self.started = False
             self.lockstep_timeouts = 0
             self.create_timer(LOCKSTEP_CHECK_PERIOD, self.on_lockstep_check)
-            self.step(self.period, self.period_ns)
         else:
             self.timer = self.create_timer(self.period, self.on_timer)
+
+    def activate_node(self):
+        """
+        Start the loop role: lockstep takes its first step, real time resumes from now.
+
+        The time spent inactive is not simulated (valves centred, the simulation held).
+        """
+        if self.lockstep and self.timing.stamp_ns is None:  # the first activation
+            self.step(self.period, self.period_ns)
+        self.simulated_ns = self.last_tick_ns = None
+
+    def deactivate_node(self):
+        """Inactive: valves centred (zero force) at once; the samples stop."""
+        self.command = (0.0, 0.0)
 
     def apply_parameters(self, changed, built):
         """Apply live changes to the running simulation, keeping its state."""

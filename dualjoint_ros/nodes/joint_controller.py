@@ -59,6 +59,7 @@ class JointControllerNode(DualJointNode):
     """Close the joint position loop with the selected law, live-tunable and bumpless."""
 
     NODE_NAME = 'joint_controller'
+    INACTIVE_OUTPUT = 'zero torque sent as a safe output on deactivation, integral held'
     PARAMS = (
         Param('controller_type', 'pid', 'Control law: PD baseline, PID of eq. (17) or '
               'H-infinity lead of eq. (22); switching is bumpless', choices=CONTROLLER_TYPES),
@@ -98,10 +99,24 @@ class JointControllerNode(DualJointNode):
         self.error_square_sum = 0.0
         self.error_count = 0
         self.limit_hits = 0
-        self.publisher = self.create_publisher(JointState, 'joint/effort_command', LOOP_QOS)
+        self.publisher = self.create_lifecycle_publisher(
+            JointState, 'joint/effort_command', LOOP_QOS)
         self.subscribe(JointTrajectory, 'joint/reference', self.on_reference)
         self.subscribe(JointState, 'joint/state', self.on_state)
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
+
+    def activate_node(self):
+        """Start bumpless: the first sample resets the controller from the measured state."""
+        self.safe = True
+        self.waiting = None
+
+    def deactivate_node(self):
+        """Inactive: zero torque now, as a safe output; the integral is held until activation."""
+        self._go_safe(self.now_ns())
+
+    def inactive_values(self):
+        """Return the held integral for /diagnostics while inactive."""
+        return {'pid_integral_n_m': self.controller.integral}
 
     def apply_parameters(self, changed, built):
         """Reconfigure the running controller live, keeping its state; bumpless."""

@@ -70,18 +70,18 @@ class NodeParameters:
 
     PARAMS = ()
 
-    def _declare_parameters(self):
+    def _declare_parameters(self, extra=()):
         self._specs = {param.name: param for param in self.PARAMS}
-        for param in self.PARAMS:
+        for param in self.PARAMS + tuple(extra):
             self.declare_parameter(param.name, param.default, descriptor(param))
         self._pending = None  # (candidate params, built) of the set being validated
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._post_set_parameters)
 
-    def read_parameters(self):
+    def read_parameters(self, check=True):
         """Return the node's current parameter values, each checked (ParameterError)."""
-        return {name: check_value(spec, self.get_parameter(name).value)
-                for name, spec in self._specs.items()}
+        return {name: check_value(spec, self.get_parameter(name).value) if check
+                else self.get_parameter(name).value for name, spec in self._specs.items()}
 
     def _on_set_parameters(self, parameters):
         """Refuse a change unless every value and the resulting configuration are valid."""

@@ -46,8 +46,20 @@ def spin(nodes, stop):
     finally:
         for node in nodes:
             executor.remove_node(node)
+            _shut_down(node)
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _shut_down(node):
+    """Take a managed node through its shutdown transition (safe output first), if it can."""
+    trigger = getattr(node, 'trigger_shutdown', None)
+    if trigger is None or node.lifecycle_state == 'finalized' or not rclpy.ok():
+        return
+    try:
+        trigger()
+    except Exception as error:  # noqa: BLE001 - the process is ending: report, go on
+        print(f'{node.get_name()}: shutdown transition failed: {error!r}', file=sys.stderr)
 
 
 def run(node_classes, args=None):

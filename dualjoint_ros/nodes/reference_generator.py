@@ -41,6 +41,7 @@ class ReferenceGeneratorNode(DualJointNode):
     """Publish the reference profile at a fixed rate."""
 
     NODE_NAME = 'reference_generator'
+    INACTIVE_OUTPUT = 'no joint/reference'
     PARAMS = (
         Param('profile', 'hold', 'hold at offset; step of amplitude; sine of amplitude about '
               'offset; smooth_move (minimum jerk) from offset to offset + amplitude; demo: '
@@ -68,7 +69,8 @@ class ReferenceGeneratorNode(DualJointNode):
         self.profile = built
         self.start_ns = self.now_ns()
         self.last_point = None
-        self.publisher = self.create_publisher(JointTrajectory, 'joint/reference', LOOP_QOS)
+        self.publisher = self.create_lifecycle_publisher(
+            JointTrajectory, 'joint/reference', LOOP_QOS)
         self.period_ns = int(round(1e9 / self.params['rate_hz']))
         self.published_ns = None
         if self.get_parameter('use_sim_time').value:
@@ -101,6 +103,8 @@ class ReferenceGeneratorNode(DualJointNode):
         A repeated clock value (a lockstep plant re-sending its first sample until the loop
         answers) re-sends the same reference, in case the first one went out before discovery.
         """
+        if not self.active:
+            return
         now = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
         last = self.published_ns
         if last is None or now >= last + self.period_ns or now <= last:

@@ -44,6 +44,7 @@ class SensorFusionNode(DualJointNode):
     """Fuse the two length sensors into the joint angle, velocity and torque."""
 
     NODE_NAME = 'sensor_fusion'
+    INACTIVE_OUTPUT = 'no joint/state (downstream watchdogs go safe)'
     PARAMS = GEOMETRY_PARAMS + (
         Param('velocity_method', DEFAULT_VELOCITY_METHOD,
               'Angular velocity from the actuator rates by least squares over eq. (5), or '
@@ -74,7 +75,7 @@ class SensorFusionNode(DualJointNode):
         self.last_result = None
         self.last_stamp_ns = None
         self.last_output = None
-        self.publisher = self.create_publisher(JointState, 'joint/state', LOOP_QOS)
+        self.publisher = self.create_lifecycle_publisher(JointState, 'joint/state', LOOP_QOS)
         self.subscribe(JointState, 'actuators/state', self.on_actuators)
 
     def apply_parameters(self, changed, built):
