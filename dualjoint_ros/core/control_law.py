@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import functools
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.validation import positive_number
 
 __all__ = [
@@ -91,7 +92,7 @@ MIXSYN_DEFAULTS = {name: spec[0] for name, spec in MIXSYN_PARAMETERS.items()}
 _DT_REL_TOLERANCE = 0.01
 
 
-class ControllerConfigError(ValueError):
+class ControllerConfigError(ConfigurationError):
     """A controller setting or design parameter is outside its allowed values."""
 
 

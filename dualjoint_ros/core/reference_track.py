@@ -33,6 +33,7 @@ sample, repeat sample for sample.
 from bisect import bisect_right
 from dataclasses import dataclass
 
+from dualjoint_ros.core.errors import ConfigurationError, InputError
 from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
 from dualjoint_ros.core.validation import at_least, finite_number, positive_number
 
@@ -48,11 +49,11 @@ CHECK_SAMPLES = 8
 _NS = 1e-9
 
 
-class TrajectoryRefusedError(ValueError):
+class TrajectoryRefusedError(InputError):
     """A trajectory message is refused: the text says which waypoint breaks which limit."""
 
 
-class TrajectoryLimitsError(ValueError):
+class TrajectoryLimitsError(ConfigurationError):
     """A trajectory limit setting is outside its allowed values."""
 
 

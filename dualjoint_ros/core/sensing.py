@@ -21,6 +21,7 @@ back to the healthy sensor alone, resolving its sign from the angle before.
 from dataclasses import dataclass
 import math
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.validation import at_least, integer_at_least, positive_number
 
@@ -59,7 +60,7 @@ _NAMES = ('rho_1', 'rho_2')
 _INC_SMOOTHING = 0.2
 
 
-class SensingError(ValueError):
+class SensingError(ConfigurationError):
     """A sensing parameter or non-length input is invalid."""
 
 

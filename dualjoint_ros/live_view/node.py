@@ -36,11 +36,14 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.live_view.scene import actuator_health, joint_scene
 from dualjoint_ros.live_view.scene_messages import scene_update
 from dualjoint_ros.live_view.schemas import ros2msg_schema, schema_name
-from dualjoint_ros.nodes.base import DualJointNode, geometry_from, GEOMETRY_PARAMS, run
+from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.node_parameters import geometry_from, GEOMETRY_PARAMS
+from dualjoint_ros.nodes.process import run
 
 # Forwarded topics (relative names, resolved in the node's namespace) and their types.
 TOPICS = {
@@ -269,6 +272,10 @@ class _Listener(ServerListener):
         return bridge.set(list(parameters)) if bridge else []
 
 
+class LiveViewError(ConfigurationError):
+    """A live_view setting is refused, or its server cannot start where it is told to."""
+
+
 class LiveViewNode(DualJointNode):
     """Serve the loop's topics, a 3D scene and the nodes' parameters to the Foxglove app."""
 
@@ -288,10 +295,16 @@ class LiveViewNode(DualJointNode):
               'parameters are served', read_only=True),
     )
 
-    def __init__(self, **kwargs):
-        """Declare parameters, create the channels, start the server and the timers."""
-        super().__init__(**kwargs)
-        self.geometry = geometry_from(self.params)
+    def build(self, params):
+        """Return the geometry; refuse an invalid geometry or an empty node list."""
+        if params['parameters'] != 'off' and not [
+                name for name in params['parameter_nodes'].split(',') if name.strip()]:
+            raise LiveViewError('parameter_nodes: at least one node name is needed')
+        return geometry_from(params)
+
+    def configure_node(self, built):
+        """Create the channels, start the server and the timers."""
+        self.geometry = built
         self.resync = True
         self.forwarded = 0
         self.scene_updates = 0
@@ -328,13 +341,6 @@ class LiveViewNode(DualJointNode):
             f'Foxglove WebSocket server on ws://{self.params["host"]}:{self.server.port} '
             '(open it in the Foxglove app: Open connection > Foxglove WebSocket)')
 
-    def validate_configuration(self, params):
-        """Refuse an invalid geometry or an empty node list."""
-        geometry_from(params)
-        if params['parameters'] != 'off' and not [
-                name for name in params['parameter_nodes'].split(',') if name.strip()]:
-            raise ParameterError('parameter_nodes: at least one node name is needed')
-
     def _node_names(self):
         ns = self.get_namespace().rstrip('/')
         names = [name.strip() for name in self.params['parameter_nodes'].split(',')]
@@ -349,9 +355,9 @@ class LiveViewNode(DualJointNode):
                 capabilities=capabilities, server_listener=_Listener(self),
                 context=self._foxglove_context)
         except RuntimeError as error:
-            raise ParameterError(
-                f'host, port: cannot serve on {self.params["host"]}:{self.params["port"]}: '
-                f'{error}') from None
+            self.refusal = (f'host, port: cannot serve on {self.params["host"]}:'
+                            f'{self.params["port"]}: {error}')
+            raise LiveViewError(self.refusal) from None
 
     # -- work for the SDK's threads ------------------------------------------------------------
     def run_on_node(self, task):
@@ -459,12 +465,34 @@ class LiveViewNode(DualJointNode):
                           parameter_refusals=self.parameter_bridge.refusals)
         return 'OK', 'serving', values
 
-    def destroy_node(self):
-        """Stop the server (closing every client), then destroy the node."""
+    def _stop_serving(self):
+        """Stop the server (closing every client) and drop the view's own subscriptions."""
         server = getattr(self, 'server', None)
         if server is not None:
             server.stop()
             self.server = None
+        for subscription in getattr(self, '_view_subscriptions', {}).values():
+            self.destroy_subscription(subscription)
+        self._view_subscriptions = {}
+
+    def on_cleanup(self, state):
+        """Stop serving, then destroy what configure created."""
+        self._stop_serving()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state):
+        """Stop serving, then shut down."""
+        self._stop_serving()
+        return super().on_shutdown(state)
+
+    def on_error(self, state):
+        """Stop serving, then handle the error as every node does."""
+        self._stop_serving()
+        return super().on_error(state)
+
+    def destroy_node(self):
+        """Stop the server (closing every client), then destroy the node."""
+        self._stop_serving()
         return super().destroy_node()
 
 

@@ -1,142 +1,252 @@
 """
-What every dualjoint_ros node shares: parameters, QoS, guarded callbacks, diagnostics, main().
+What every dualjoint_ros node shares: a managed (lifecycle) node put together from its parts.
 
-A node subclasses :class:`DualJointNode`, lists its parameters in ``PARAMS`` and implements
-``validate_configuration`` (build the core objects from a full parameter set, raising
-ParameterError if they refuse), ``apply_parameters`` (take a validated change live) and
-``diagnostic_report``.
+A node subclasses :class:`DualJointNode`, lists its parameters in ``PARAMS`` and implements:
+
+- ``build(params)``: the node's configured core objects from a full parameter set, or the
+  core's ConfigurationError naming what it refuses (used to validate a parameter change and
+  by ``on_configure``; nothing is built twice);
+- ``configure_node(built)``: take the built objects, create the node's state, its loop
+  publishers (lifecycle publishers: silent unless active), subscriptions, services and loop
+  timers.  Timers created here are the loop role: started on activate, stopped on deactivate;
+- ``activate_node()`` / ``deactivate_node()``: start the loop role / go to the safe output
+  within one sample (called while the loop publishers are still enabled);
+- ``apply_parameters(changed, built)`` (take a validated change live) and
+  ``diagnostic_report`` (the report while active).
+
+The lifecycle (rclpy.lifecycle, the standard services and transition_event, so
+``ros2 lifecycle`` works): configure = read and check the parameters, build, configure_node;
+activate = enable the loop publishers, start the loop timers, activate_node; deactivate =
+deactivate_node, stop the loop timers, silence the publishers; cleanup and shutdown destroy what
+configure created; an exception in a transition goes to on_error, which puts the output safe,
+destroys what configure created and returns to unconfigured.  /diagnostics publishes in every
+state and says which.  ``autostart`` (default true) walks the node to active in its
+constructor, so an executable, the composed runner and an in-process test get a running node
+as before; a refused configuration then raises ParameterError, which the executable reports
+before exiting with code 1.  With ``autostart:=false`` the constructor does nothing that can
+fail beyond rclpy's own declaration checks, and the node waits unconfigured for a manager.
+
+The parts live in their own modules: parameters (node_parameters), /diagnostics
+(node_diagnostics), guarded subscriptions and checked publishing (guarded_io), QoS profiles
+(qos) and process start-up (process).
 """
 
-import math
-import signal
-import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-    SetParametersResult,
-)
-import rclpy
-from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
-from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+from rclpy.lifecycle.publisher import LifecyclePublisher
 
-from dualjoint_ros.core.geometry import Geometry, GeometryError
-from dualjoint_ros.core.parameters import check_value, Param, ParameterError
+from dualjoint_ros.core.errors import ConfigurationError
+from dualjoint_ros.core.parameters import Param, ParameterError
 from dualjoint_ros.core.safety import CallLateness, InputWatchdog
-from msg_adapters import diagnostic_array, diagnostic_status, MessageError
+from dualjoint_ros.nodes.guarded_io import GuardedIO
+from dualjoint_ros.nodes.node_diagnostics import NodeDiagnostics
+from dualjoint_ros.nodes.node_parameters import NodeParameters
 
-# Loop topics: reliable so that `ros2 topic echo`, the recorder and lockstep never lose a
-# sample on one host; keep-last depth 1 so that a late sample is replaced, never queued.
-LOOP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE)
-# The plant's sample publishers keep the last SAMPLE_HISTORY samples for resending: with a
-# history of one, a sample a reader lost in transport (seen once under load) is replaced by
-# the next before it can be resent.  Readers keep depth 1; a resent sample reaching a node
-# after a newer one is answered with its own (old) stamp, which the plant ignores.
-SAMPLE_HISTORY = 10
-SAMPLE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_HISTORY,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-DIAGNOSTICS_QOS = 10
-DIAGNOSTICS_PERIOD = 1.0
-LOG_THROTTLE = 2.0
+__all__ = ['AUTOSTART', 'DualJointNode']
 
-GEOMETRY_PARAMS = (
-    Param('geometry.psi', math.pi / 2.0, 'Separating angle psi of the two actuators [estimate]',
-          'rad', low=0.01, high=math.pi - 0.01, read_only=True),
-    Param('geometry.r', 0.05, 'Crank arm length r [estimate]', 'm', low=1e-3, high=10.0,
-          read_only=True),
-    Param('geometry.k', 0.20, 'Shortest actuator length k [estimate]', 'm', low=1e-3,
-          high=10.0, read_only=True),
-)
-INPUT_TIMEOUT = Param(
-    'input_timeout', 0.05, 'Age of the last good input after which the node goes to its safe '
-    'output', 's', low=0.001, high=10.0)
+AUTOSTART = Param('autostart', True, 'Walk the node to active at start (configure, activate); '
+                  'false: wait unconfigured for a lifecycle manager', read_only=True)
 
-_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
-          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+_SUCCESS, _FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 
-def geometry_from(params):
-    """Return the Geometry held in a parameter dict, as ParameterError if it is invalid."""
-    try:
-        return Geometry(params['geometry.psi'], params['geometry.r'], params['geometry.k'])
-    except GeometryError as error:
-        raise ParameterError(str(error)) from None
-
-
-def _descriptor(param):
-    """Return the ROS ParameterDescriptor of a Param (type, range, read-only, description)."""
-    unit = f' [{param.unit}]' if param.unit else ''
-    descriptor = ParameterDescriptor(
-        name=param.name, type=_TYPES[param.kind], description=param.description + unit,
-        read_only=param.read_only,
-        additional_constraints=f'allowed: {param.allowed()}')
-    if param.kind is float and param.low is not None and param.high is not None:
-        descriptor.floating_point_range = [
-            FloatingPointRange(from_value=float(param.low), to_value=float(param.high))]
-    elif param.kind is int and param.low is not None and param.high is not None:
-        descriptor.integer_range = [IntegerRange(from_value=int(param.low),
-                                                 to_value=int(param.high), step=1)]
-    return descriptor
-
-
-class DualJointNode(Node):
-    """Base class: declared, validated, live parameters; drop accounting; /diagnostics at 1 Hz."""
+class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
+    """Base class: a managed node with validated live parameters, drop accounting, diagnostics."""
 
     NODE_NAME = ''
-    PARAMS = ()
+    INACTIVE_OUTPUT = 'sends nothing'  # what the node's output is while it is not active
 
     def __init__(self, node_name=None, **kwargs):
-        """Declare and validate every parameter, then start diagnostics."""
+        """Declare the parameters and start diagnostics; with autostart, go to active."""
         super().__init__(node_name or self.NODE_NAME, **kwargs)
         self.sim_time = self.get_parameter('use_sim_time').value
-        self._messages = {}
-        self._specs = {param.name: param for param in self.PARAMS}
-        for param in self.PARAMS:
-            self.declare_parameter(param.name, param.default, _descriptor(param))
-        params = {name: check_value(spec, self.get_parameter(name).value)
-                  for name, spec in self._specs.items()}
-        self.validate_configuration(params)
-        self.params = params
-        self.dropped = {}
-        self.last_drop = ''
-        self.cycles = 0
-        self._cycles_at_report = 0
-        self._watchdog_lateness = None  # CallLateness of the watchdog timer, if the node has one
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.add_post_set_parameters_callback(self._post_set_parameters)
-        self._diagnostics = self.create_publisher(
-            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        # Diagnostics run on the steady clock: under use_sim_time they must keep coming even
-        # when simulated time stands still.
-        self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_report_steady_ns = self._steady_clock.now().nanoseconds
-        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics,
-                          clock=self._steady_clock)
-        ns = self.get_namespace()
-        self.hardware_id = 'dualjoint' + ('' if ns == '/' else ns)
+        self.configured = self.active = False
+        self.refusal = ''  # why the last configure was refused
+        self._configured_entities = []
+        self._loop_timers = []
+        self._start_accounting()
+        self._declare_parameters(extra=(AUTOSTART,))
+        self.params = self.read_parameters(check=False)  # checked by on_configure
+        self._start_diagnostics()
+        self._guard_change_state_service()
+        if self.get_parameter(AUTOSTART.name).value is True:
+            self._autostart()
+
+    def _guard_change_state_service(self):
+        """
+        Answer a transition not available in the current state with success = false.
+
+        rclpy 7.1.6's change_state service raises RCLError for it (configure on a finalized
+        node, say), which ends the whole process from inside the executor.
+        """
+        service = getattr(self, '_service_change_state', None)
+        if service is None:
+            return
+        answer = service.callback
+
+        def guarded(request, response):
+            try:
+                return answer(request, response)
+            except RCLError as error:
+                self.get_logger().warning(
+                    f'transition {request.transition.id} {request.transition.label!r} refused '
+                    f'in state {self.lifecycle_state}: {error}')
+                response.success = False
+                return response
+        service.callback = guarded
+
+    def _autostart(self):
+        if self.trigger_configure() != _SUCCESS:
+            reason = self.refusal or 'configure failed (see the log)'
+            self.destroy_node()
+            raise ParameterError(reason)
+        self.trigger_activate()
 
     # -- hooks for subclasses ---------------------------------------------------------------
-    def validate_configuration(self, params):
-        """Raise ParameterError if this full parameter set cannot configure the node."""
+    def build(self, params):
+        """Return the node's core objects for this full parameter set (ConfigurationError)."""
+        return None
 
-    def apply_parameters(self, changed):
-        """Take the changed parameter names (already in self.params) live."""
+    def configure_node(self, built):
+        """Take the built core objects; create state, publishers, subscriptions, loop timers."""
+
+    def activate_node(self):
+        """Start the loop role (loop timers are already started)."""
+
+    def deactivate_node(self):
+        """Go to the safe output now (the loop publishers are still enabled)."""
+
+    def inactive_values(self):
+        """Return key/values for /diagnostics while configured but not active."""
+        return {}
+
+    def apply_parameters(self, changed, built):
+        """Take the changed parameter names (already in self.params) live; built is fresh."""
 
     def diagnostic_report(self, now_ns):
         """Return (level, message, key/values) for /diagnostics (rates per steady second)."""
         return 'OK', 'running', {}
+
+    # -- lifecycle transitions --------------------------------------------------------------
+    @property
+    def lifecycle_state(self):
+        """Return the label of the current lifecycle state (unconfigured, inactive, ...)."""
+        return self._state_machine.current_state[1]
+
+    def on_configure(self, state):
+        """Read and check the parameters, build, create publishers and subscriptions."""
+        try:
+            params = self.read_parameters()
+            built = self.build(params)
+        except ConfigurationError as error:
+            self.refusal = str(error)
+            self.get_logger().error(f'configure refused: {error}')
+            return _FAILURE
+        self.refusal = ''
+        self.params = params
+        entities = self._entities()
+        self.configure_node(built)
+        self._configured_entities = [e for e in self._entities() if e not in entities]
+        self._loop_timers = [e for e in self._configured_entities if e in self.timers]
+        for timer in self._loop_timers:
+            timer.cancel()
+        self.configured = True
+        return super().on_configure(state)
+
+    def on_activate(self, state):
+        """Enable the loop publishers, start the loop timers and the node's loop role."""
+        result = super().on_activate(state)
+        self.active = True
+        for timer in self._loop_timers:
+            timer.reset()
+        if self._watchdog_lateness is not None:
+            self._watchdog_lateness.last_ns = None  # the time inactive is no lateness
+        self.activate_node()
+        self.get_logger().info('active')
+        return result
+
+    def on_deactivate(self, state):
+        """Go to the safe output, stop the loop timers, silence the loop publishers."""
+        self._stop_loop()
+        self.get_logger().info('inactive')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state):
+        """Destroy what configure created; the parameters stay."""
+        self._destroy_configured()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state):
+        """Safe output if active, then destroy what configure created."""
+        if self.active:
+            self._stop_loop()
+            super().on_deactivate(state)
+        self._destroy_configured()
+        return super().on_shutdown(state)
+
+    def on_error(self, state):
+        """
+        Handle a transition that raised: safe output if possible, destroy what configure made.
+
+        Returns to unconfigured (a manager may configure again); if even that fails, the node
+        goes to finalized.
+        """
+        self.get_logger().error(f'error in a transition from {state.label}: going unconfigured')
+        try:
+            if self.active:
+                self._stop_loop()
+            for entity in self._managed_entities:
+                entity.on_deactivate(state)
+            self._destroy_configured()
+        except Exception as error:  # noqa: BLE001 - the lifecycle design: finalized
+            self.get_logger().error(f'on_error could not clean up: {error!r}')
+            return _FAILURE
+        return _SUCCESS
+
+    def _stop_loop(self):
+        try:
+            self.deactivate_node()
+        finally:
+            for timer in self._loop_timers:
+                timer.cancel()
+            self.active = False
+
+    def _entities(self):
+        return [*self.publishers, *self.subscriptions, *self.timers, *self.services,
+                *self.clients]
+
+    def _destroy_configured(self):
+        for entity in self._configured_entities:
+            if isinstance(entity, LifecyclePublisher):
+                self.destroy_lifecycle_publisher(entity)
+            elif entity in self.timers:
+                self.destroy_timer(entity)
+            elif entity in self.subscriptions:
+                self.destroy_subscription(entity)
+            elif entity in self.services:
+                self.destroy_service(entity)
+            elif entity in self.clients:
+                self.destroy_client(entity)
+            else:
+                self.destroy_publisher(entity)
+        self._messages.clear()
+        self._configured_entities, self._loop_timers = [], []
+        self._watchdog_lateness = None
+        self.configured = self.active = False
+
+    def node_status(self, now_ns):
+        """Return the node's report while active, else its lifecycle state and safe output."""
+        state = self.lifecycle_state
+        if self.active:
+            level, message, values = self.diagnostic_report(now_ns)
+            return level, message, {'lifecycle_state': state, **values}
+        values = {'lifecycle_state': state, **(self.inactive_values() if self.configured else {})}
+        if state == 'unconfigured' and self.refusal:
+            return 'ERROR', f'unconfigured: configuration refused: {self.refusal}', values
+        output = self.INACTIVE_OUTPUT if self.configured else 'sends nothing'
+        return 'WARN', f'{state}: loop stopped, {output}', values
 
     # -- helpers ----------------------------------------------------------------------------
     def now_ns(self):
@@ -176,150 +286,3 @@ class DualJointNode(Node):
     def make_watchdog(self):
         """Return an InputWatchdog using the input_timeout parameter."""
         return InputWatchdog(self.params['input_timeout'])
-
-    def subscribe(self, msg_type, topic, handler, qos=LOOP_QOS):
-        """
-        Subscribe so that a bad message is dropped, counted and logged, never raised.
-
-        Drops are counted under the resolved topic name (``subscription.topic_name``), as
-        refused outputs are under ``publisher.topic_name``.
-        """
-        subscription = None
-
-        def guarded(msg):
-            try:
-                handler(msg)
-            except (ValueError, ArithmeticError) as error:
-                self.drop(topic if subscription is None else subscription.topic_name, error)
-        subscription = self.create_subscription(msg_type, topic, guarded, qos)
-        return subscription
-
-    def drop(self, topic, error):
-        """Count a dropped input or refused output on topic (resolved name), log it throttled."""
-        self.dropped[topic] = self.dropped.get(topic, 0) + 1
-        self.last_drop = f'{topic}: {error}'
-        self.get_logger().warning(
-            f'dropped message on {topic}: {error}', throttle_duration_sec=LOG_THROTTLE)
-
-    def publish(self, publisher, build, *args):
-        """
-        Publish build(*args); a refused (non-finite) message is counted, never sent.
-
-        Each publisher's message is built once and refilled afterwards (``msg=`` of the
-        msg_adapters builders).
-        """
-        try:
-            msg = build(*args, msg=self._messages.get(publisher))
-        except MessageError as error:
-            self.drop(publisher.topic_name, error)
-            return False
-        self._messages[publisher] = msg
-        publisher.publish(msg)
-        return True
-
-    # -- parameters -------------------------------------------------------------------------
-    def _on_set_parameters(self, parameters):
-        """Refuse a change unless every value and the resulting configuration are valid."""
-        candidate = dict(self.params)
-        try:
-            for parameter in parameters:
-                spec = self._specs.get(parameter.name)
-                if spec is None:
-                    continue
-                candidate[parameter.name] = check_value(spec, parameter.value)
-            self.validate_configuration(candidate)
-        except ParameterError as error:
-            return SetParametersResult(successful=False, reason=str(error))
-        return SetParametersResult(successful=True)
-
-    def _post_set_parameters(self, parameters):
-        changed = set()
-        for parameter in parameters:
-            if parameter.name == 'use_sim_time':
-                self.sim_time = parameter.value
-            spec = self._specs.get(parameter.name)
-            if spec is not None:
-                self.params[parameter.name] = check_value(spec, parameter.value)
-                changed.add(parameter.name)
-        if changed:
-            self.get_logger().info(
-                'parameters changed: ' + ', '.join(
-                    f'{name}={self.params[name]!r}' for name in sorted(changed)))
-            self.apply_parameters(changed)
-
-    # -- diagnostics ------------------------------------------------------------------------
-    def _publish_diagnostics(self):
-        steady = self._steady_clock.now().nanoseconds
-        elapsed = (steady - self._last_report_steady_ns) * 1e-9
-        rate = (self.cycles - self._cycles_at_report) / elapsed if elapsed > 0 else 0.0
-        self._last_report_steady_ns, self._cycles_at_report = steady, self.cycles
-        now = self.now_ns()
-        level, message, values = self.diagnostic_report(now)
-        values = {'achieved_rate_hz': rate, **values,
-                  'dropped_messages': sum(self.dropped.values())}
-        if self.last_drop:
-            values['last_drop'] = self.last_drop
-        if self._watchdog_lateness is not None:
-            values['watchdog_late_max_s'] = self._watchdog_lateness.take()
-        if level != 'OK':
-            self.get_logger().warning(
-                f'{level}: {message}', throttle_duration_sec=LOG_THROTTLE)
-        status = diagnostic_status(
-            self.get_fully_qualified_name(), self.hardware_id, level, message, values)
-        self._diagnostics.publish(diagnostic_array(now or steady, [status]))
-
-
-class _StopRequest:
-    """Set by SIGINT or SIGTERM; the spin loop finishes its callback, then stops cleanly."""
-
-    def __init__(self):
-        self.requested = False
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, self._request)
-
-    def _request(self, signum, frame):
-        self.requested = True
-
-
-def spin(nodes, stop):
-    """Spin nodes on one EventsExecutor until stop is requested; always clean up."""
-    executor = EventsExecutor()
-    for node in nodes:
-        executor.add_node(node)
-    try:
-        # spin_once in a loop: EventsExecutor.spin() was seen not to return after shutdown.
-        while not stop.requested and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for node in nodes:
-            executor.remove_node(node)
-            node.destroy_node()
-        rclpy.try_shutdown()
-
-
-def run(node_classes, args=None):
-    """
-    Entry point of an executable: init, build the node(s), refusing bad parameters, and spin.
-
-    One class per executable; several for the composed runner, all on one executor.  SIGINT
-    and SIGTERM end the spin loop between callbacks (rclpy's own handlers are not installed:
-    they shut the context down under a running callback), and the process exits with code 0.
-    """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = _StopRequest()
-    nodes = []
-    try:
-        for node_class in node_classes:
-            nodes.append(node_class())
-    except (ParameterError, ParameterException) as error:
-        name = node_classes[len(nodes)].__name__
-        print(f'{name}: invalid parameter: {error}', file=sys.stderr)
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        sys.exit(1)
-    for node in nodes:
-        node.get_logger().info(f'{node.get_fully_qualified_name()} running')
-    spin(nodes, stop)

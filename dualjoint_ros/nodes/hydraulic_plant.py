@@ -44,20 +44,15 @@ from dualjoint_ros.core.plant import (
     Disturbance,
     DISTURBANCE_KINDS,
     JointPlant,
-    PlantError,
     SENSOR_FAULT_MODES,
     SensorFault,
 )
 from dualjoint_ros.core.signals import ActuatorReading, JointReading
-from dualjoint_ros.nodes.base import (
-    DualJointNode,
-    geometry_from,
-    GEOMETRY_PARAMS,
-    INPUT_TIMEOUT,
-    LOG_THROTTLE,
-    run,
-    SAMPLE_QOS,
-)
+from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.guarded_io import LOG_THROTTLE
+from dualjoint_ros.nodes.node_parameters import geometry_from, GEOMETRY_PARAMS, INPUT_TIMEOUT
+from dualjoint_ros.nodes.process import run
+from dualjoint_ros.nodes.qos import CLOCK_QOS, SAMPLE_QOS
 from msg_adapters import (
     actuator_reading_to_msg,
     force_command_from_msg,
@@ -84,7 +79,6 @@ FAULT_PARAMS = tuple(
     ))
 
 LOCKSTEP_CHECK_PERIOD = 0.1  # s (wall): re-send / timeout check while lockstep waits
-CLOCK_QOS = 10
 MAX_CATCH_UP = 0.25  # s: a longer stall (a debugger, a suspended process) is not replayed
 TICK_SLACK = 0.25  # periods: a tick at most this far ahead of the simulation publishes it as is
 
@@ -93,35 +87,30 @@ LIVE_PLANT = ('inertia', 'viscous_friction', 'coulomb_friction')
 
 
 def _plant(params):
-    """Return a JointPlant built from the parameters (ParameterError if it refuses them)."""
-    try:
-        return JointPlant(
-            geometry=geometry_from(params), inertia=params['inertia'],
-            viscous_friction=params['viscous_friction'],
-            coulomb_friction=params['coulomb_friction'], force_model=params['force_model'],
-            force_loop_options={'force_limit': params['force_limit']},
-            initial_angle=params['initial_angle'], disturbance=_disturbance(params),
-            length_noise_std=params['sensor.length_noise'],
-            length_quantization=params['sensor.length_quantization'],
-            velocity_noise_std=params['sensor.velocity_noise'],
-            force_noise_std=params['sensor.force_noise'], seed=params['seed'])
-    except PlantError as error:
-        raise ParameterError(str(error)) from None
+    """Return a JointPlant built from the parameters (PlantError if it refuses them)."""
+    return JointPlant(
+        geometry=geometry_from(params), inertia=params['inertia'],
+        viscous_friction=params['viscous_friction'],
+        coulomb_friction=params['coulomb_friction'], force_model=params['force_model'],
+        force_loop_options={'force_limit': params['force_limit']},
+        initial_angle=params['initial_angle'], disturbance=_disturbance(params),
+        length_noise_std=params['sensor.length_noise'],
+        length_quantization=params['sensor.length_quantization'],
+        velocity_noise_std=params['sensor.velocity_noise'],
+        force_noise_std=params['sensor.force_noise'], seed=params['seed'])
 
 
 def _disturbance(params):
-    try:
-        return Disturbance(
-            params['disturbance.kind'], params['disturbance.magnitude'],
-            params['disturbance.start_time'], params['disturbance.frequency_hz'])
-    except PlantError as error:
-        raise ParameterError(str(error)) from None
+    return Disturbance(
+        params['disturbance.kind'], params['disturbance.magnitude'],
+        params['disturbance.start_time'], params['disturbance.frequency_hz'])
 
 
 class HydraulicPlantNode(DualJointNode):
     """Simulate the joint at a fixed rate and serve its sensors like hardware."""
 
     NODE_NAME = 'hydraulic_plant'
+    INACTIVE_OUTPUT = 'valves centred (zero force), simulation held, no samples'
     PARAMS = GEOMETRY_PARAMS + (
         Param('rate_hz', 500.0, 'Sample rate of the plant, the rate of the whole loop', 'Hz',
               low=10.0, high=5000.0, read_only=True),
@@ -170,10 +159,21 @@ class HydraulicPlantNode(DualJointNode):
         INPUT_TIMEOUT,
     ) + FAULT_PARAMS
 
-    def __init__(self, **kwargs):
-        """Declare parameters, build the plant, then the publishers, input and stepping."""
-        super().__init__(**kwargs)
-        self.plant = _plant(self.params)
+    def build(self, params):
+        """Return the plant, its disturbance and faults checked (the core names errors)."""
+        for index in (1, 2):
+            SensorFault(params[f'fault.sensor_{index}.mode'],
+                        params[f'fault.sensor_{index}.magnitude'])
+            ActuatorFault(params[f'fault.actuator_{index}.mode'],
+                          params[f'fault.actuator_{index}.magnitude'])
+        if params['lockstep'] and self.sim_time:
+            raise ParameterError('lockstep: the plant publishes /clock itself; start it '
+                                 'without use_sim_time (only the other nodes use it)')
+        return _plant(params)
+
+    def configure_node(self, built):
+        """Take the plant, then the publishers, the input and the stepping."""
+        self.plant = built
         self._apply_faults()
         self.period = 1.0 / self.params['rate_hz']
         self.command = (0.0, 0.0)
@@ -187,43 +187,43 @@ class HydraulicPlantNode(DualJointNode):
         self.link_random = random.Random(self.params['seed'])
         self.link_dropped = 0
         self.delayed = deque()
-        self.state_publisher = self.create_publisher(JointState, 'actuators/state', SAMPLE_QOS)
-        self.truth_publisher = self.create_publisher(JointState, 'joint/true_state', SAMPLE_QOS)
+        self.state_publisher = self.create_lifecycle_publisher(
+            JointState, 'actuators/state', SAMPLE_QOS)
+        self.truth_publisher = self.create_lifecycle_publisher(
+            JointState, 'joint/true_state', SAMPLE_QOS)
         self.command_topic = self.subscribe(
             JointState, 'actuators/force_command', self.on_force_command).topic_name
         self.lockstep = self.params['lockstep']
         if self.lockstep:
-            if self.sim_time:
-                raise ParameterError('lockstep: the plant publishes /clock itself; start it '
-                                     'without use_sim_time (only the other nodes use it)')
             self.clock_publisher = self.create_publisher(Clock, '/clock', CLOCK_QOS)
             self.sim_ns = 0
             self.started = False
             self.lockstep_timeouts = 0
             self.create_timer(LOCKSTEP_CHECK_PERIOD, self.on_lockstep_check)
-            self.step(self.period, self.period_ns)
         else:
             self.timer = self.create_timer(self.period, self.on_timer)
 
-    def validate_configuration(self, params):
-        """Build the plant, disturbance and faults the parameters describe (core names errors)."""
-        _plant(params)
-        try:
-            for index in (1, 2):
-                SensorFault(params[f'fault.sensor_{index}.mode'],
-                            params[f'fault.sensor_{index}.magnitude'])
-                ActuatorFault(params[f'fault.actuator_{index}.mode'],
-                              params[f'fault.actuator_{index}.magnitude'])
-        except PlantError as error:
-            raise ParameterError(f'fault.*: {error}') from None
+    def activate_node(self):
+        """
+        Start the loop role: lockstep takes its first step, real time resumes from now.
 
-    def apply_parameters(self, changed):
+        The time spent inactive is not simulated (valves centred, the simulation held).
+        """
+        if self.lockstep and self.timing.stamp_ns is None:  # the first activation
+            self.step(self.period, self.period_ns)
+        self.simulated_ns = self.last_tick_ns = None
+
+    def deactivate_node(self):
+        """Inactive: valves centred (zero force) at once; the samples stop."""
+        self.command = (0.0, 0.0)
+
+    def apply_parameters(self, changed, built):
         """Apply live changes to the running simulation, keeping its state."""
         plant, params = self.plant, self.params
         for name in LIVE_PLANT:
             setattr(plant, name, params[name])
         if any(name.startswith('disturbance.') for name in changed):
-            plant.set_disturbance(_disturbance(params))
+            plant.set_disturbance(built.disturbance)
         if any(name.startswith('fault.') for name in changed):
             self._apply_faults()
         self.command_input.set_timeout(params['input_timeout'])

@@ -29,28 +29,23 @@ from trajectory_msgs.msg import JointTrajectory
 from dualjoint_ros.core.control_law import (
     AppliedTorqueMonitor,
     CONTROLLER_TYPES,
-    ControllerConfigError,
     DEFAULT_OMEGA_A,
     DEFAULT_PD_POLE,
     DEFAULT_PID_POLE,
     JointController,
     MIXSYN_PARAMETERS,
 )
-from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.reference_track import (
     ReferenceTrack,
     TrajectoryLimits,
-    TrajectoryLimitsError,
     TrajectoryRefusedError,
 )
 from dualjoint_ros.core.signals import EffortCommand, ReferencePoint
-from dualjoint_ros.nodes.base import (
-    DualJointNode,
-    GEOMETRY_PARAMS,
-    INPUT_TIMEOUT,
-    LOOP_QOS,
-    run,
-)
+from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.node_parameters import GEOMETRY_PARAMS, INPUT_TIMEOUT
+from dualjoint_ros.nodes.process import run
+from dualjoint_ros.nodes.qos import LOOP_QOS
 from msg_adapters import effort_to_msg, joint_reading_from_msg, reference_from_msg, stamp_to_ns
 
 WATCHDOG_PERIOD = 0.01  # s: how often stale inputs are checked for
@@ -81,24 +76,21 @@ def _controller_settings(params):
 
 def _trajectory_limits(params):
     """
-    Return the TrajectoryLimits of the trajectory.* parameters (ParameterError if refused).
+    Return the TrajectoryLimits of the trajectory.* parameters (TrajectoryLimitsError if none).
 
     The angle range is (0, psi), where both actuators carry load, less angle_margin at each
     end (each actuator is singular at its own dead centre).
     """
     margin, psi = params['trajectory.angle_margin'], params['geometry.psi']
-    try:
-        return TrajectoryLimits(params['trajectory.max_velocity'],
-                                params['trajectory.max_acceleration'], margin, psi - margin)
-    except TrajectoryLimitsError as error:
-        raise ParameterError(f'trajectory.angle_margin {margin:g} rad leaves no angle range '
-                             f'within (0, geometry.psi = {psi:g}) rad: {error}') from None
+    return TrajectoryLimits(params['trajectory.max_velocity'],
+                            params['trajectory.max_acceleration'], margin, psi - margin)
 
 
 class JointControllerNode(DualJointNode):
     """Close the joint position loop with the selected law, live-tunable and bumpless."""
 
     NODE_NAME = 'joint_controller'
+    INACTIVE_OUTPUT = 'zero torque sent as a safe output on deactivation, integral held'
     PARAMS = GEOMETRY_PARAMS + (
         Param('controller_type', 'pid', 'Control law: PD baseline, PID of eq. (17), '
               'H-infinity lead of eq. (22) or synthesized mixed-sensitivity H-infinity '
@@ -130,15 +122,18 @@ class JointControllerNode(DualJointNode):
         INPUT_TIMEOUT,
     )
 
-    def __init__(self, **kwargs):
-        """Declare parameters, then the effort publisher, the two inputs and the watchdog."""
-        super().__init__(**kwargs)
-        self.controller = JointController(
-            **_controller_settings(self.params), sample_period=NOMINAL_PERIOD)
-        self.applied = AppliedTorqueMonitor(self.params['anti_windup.torque_tolerance'])
+    def build(self, params):
+        """Return the controller, anti-windup monitor and trajectory limits (or the refusal)."""
+        return (JointController(**_controller_settings(params), sample_period=NOMINAL_PERIOD),
+                AppliedTorqueMonitor(params['anti_windup.torque_tolerance']),
+                _trajectory_limits(params))
+
+    def configure_node(self, built):
+        """Take the controller, then the effort publisher, the two inputs and the watchdog."""
+        self.controller, self.applied, limits = built
         self.held_samples = 0
         self.state_input = self.make_watchdog()
-        self.track = ReferenceTrack(_trajectory_limits(self.params))
+        self.track = ReferenceTrack(limits)
         self.reference_received_ns = None
         self.refused = 0
         self.last_refusal = ''
@@ -151,28 +146,34 @@ class JointControllerNode(DualJointNode):
         self.error_square_sum = 0.0
         self.error_count = 0
         self.limit_hits = 0
-        self.publisher = self.create_publisher(JointState, 'joint/effort_command', LOOP_QOS)
+        self.publisher = self.create_lifecycle_publisher(
+            JointState, 'joint/effort_command', LOOP_QOS)
         self.reference_topic = self.subscribe(
             JointTrajectory, 'joint/reference', self.on_reference).topic_name
         self.subscribe(JointState, 'joint/state', self.on_state)
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
-    def validate_configuration(self, params):
-        """Refuse settings the controller or the trajectory limits refuse (naming them)."""
-        _trajectory_limits(params)
-        try:
-            JointController(**_controller_settings(params), sample_period=NOMINAL_PERIOD)
-        except ControllerConfigError as error:
-            raise ParameterError(str(error)) from None
+    def activate_node(self):
+        """Start bumpless: the first sample resets the controller from the measured state."""
+        self.safe = True
+        self.waiting = None
 
-    def apply_parameters(self, changed):
-        """Reconfigure the controller live; bumpless (see JointController)."""
+    def deactivate_node(self):
+        """Inactive: zero torque now, as a safe output; the integral is held until activation."""
+        self._go_safe(self.now_ns())
+
+    def inactive_values(self):
+        """Return the held integral for /diagnostics while inactive."""
+        return {'pid_integral_n_m': self.controller.integral}
+
+    def apply_parameters(self, changed, built):
+        """Reconfigure the running controller live, keeping its state; bumpless."""
         settings = {SETTINGS[name]: self.params[name] for name in changed if name in SETTINGS}
         if settings:
             self.controller.configure(**settings)
         self.applied.tolerance = self.params['anti_windup.torque_tolerance']
         self.state_input.set_timeout(self.params['input_timeout'])
-        self.track.limits = _trajectory_limits(self.params)  # for the trajectories to come
+        self.track.limits = built[2]  # for the trajectories to come
 
     def on_reference(self, msg):
         """Take a trajectory (refused: counted and reported); answer a sample waiting for it."""

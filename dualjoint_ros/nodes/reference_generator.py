@@ -16,33 +16,32 @@ A live change of any profile parameter restarts the profile at that moment, so
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
-from dualjoint_ros.core.parameters import Param, ParameterError
+from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
-from dualjoint_ros.core.trajectory import DemoSequence, PROFILES, ReferenceProfile, TrajectoryError
-from dualjoint_ros.nodes.base import DualJointNode, LOOP_QOS, run
+from dualjoint_ros.core.trajectory import DemoSequence, PROFILES, ReferenceProfile
+from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.process import run
+from dualjoint_ros.nodes.qos import CLOCK_QOS, LOOP_QOS
 from msg_adapters import reference_to_msg
 
 DEMO = 'demo'
-CLOCK_QOS = 10
 
 
 def _profile(params):
-    """Return the profile the parameters describe (ParameterError if refused)."""
-    try:
-        if params['profile'] == DEMO:
-            return DemoSequence(initial_angle=params['offset'],
-                                target=params['offset'] + params['amplitude'])
-        return ReferenceProfile(
-            params['profile'], params['offset'], params['amplitude'], params['frequency_hz'],
-            0.0, params['duration'])
-    except TrajectoryError as error:
-        raise ParameterError(str(error)) from None
+    """Return the profile the parameters describe (TrajectoryError if refused)."""
+    if params['profile'] == DEMO:
+        return DemoSequence(initial_angle=params['offset'],
+                            target=params['offset'] + params['amplitude'])
+    return ReferenceProfile(
+        params['profile'], params['offset'], params['amplitude'], params['frequency_hz'],
+        0.0, params['duration'])
 
 
 class ReferenceGeneratorNode(DualJointNode):
     """Publish the reference profile at a fixed rate."""
 
     NODE_NAME = 'reference_generator'
+    INACTIVE_OUTPUT = 'no joint/reference'
     PARAMS = (
         Param('profile', 'hold', 'hold at offset; step of amplitude; sine of amplitude about '
               'offset; smooth_move (minimum jerk) from offset to offset + amplitude; demo: '
@@ -61,13 +60,17 @@ class ReferenceGeneratorNode(DualJointNode):
               high=2000.0, read_only=True),
     )
 
-    def __init__(self, **kwargs):
-        """Declare parameters, then the publisher and the publication timer."""
-        super().__init__(**kwargs)
-        self.profile = _profile(self.params)
+    def build(self, params):
+        """Return the reference profile (the trajectory core names a refused setting)."""
+        return _profile(params)
+
+    def configure_node(self, built):
+        """Take the profile, then the publisher and the publication timer."""
+        self.profile = built
         self.start_ns = self.now_ns()
         self.last_point = None
-        self.publisher = self.create_publisher(JointTrajectory, 'joint/reference', LOOP_QOS)
+        self.publisher = self.create_lifecycle_publisher(
+            JointTrajectory, 'joint/reference', LOOP_QOS)
         self.period_ns = int(round(1e9 / self.params['rate_hz']))
         self.published_ns = None
         if self.get_parameter('use_sim_time').value:
@@ -77,13 +80,9 @@ class ReferenceGeneratorNode(DualJointNode):
         else:
             self.create_timer(self.period_ns * 1e-9, self.on_timer)
 
-    def validate_configuration(self, params):
-        """Refuse profile settings the trajectory core refuses."""
-        _profile(params)
-
-    def apply_parameters(self, changed):
+    def apply_parameters(self, changed, built):
         """Restart the (new) profile now."""
-        self.profile = _profile(self.params)
+        self.profile = built
         self.start_ns = self.now_ns()
 
     def preview(self, now_ns):
@@ -104,6 +103,8 @@ class ReferenceGeneratorNode(DualJointNode):
         A repeated clock value (a lockstep plant re-sending its first sample until the loop
         answers) re-sends the same reference, in case the first one went out before discovery.
         """
+        if not self.active:
+            return
         now = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
         last = self.published_ns
         if last is None or now >= last + self.period_ns or now <= last:

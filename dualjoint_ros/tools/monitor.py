@@ -26,7 +26,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.metrics import tracking_summary
 from dualjoint_ros.core.reference_track import ReferenceTrack
-from dualjoint_ros.nodes.base import LOOP_QOS
+from dualjoint_ros.nodes.qos import LOOP_QOS
 from dualjoint_ros.tools.demo_plot import (
     from_first_sample,
     plot_demo,

@@ -56,7 +56,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from dualjoint_ros.nodes.base import DIAGNOSTICS_QOS, LOOP_QOS, SAMPLE_QOS
+from dualjoint_ros.nodes.qos import DIAGNOSTICS_QOS, LOOP_QOS, SAMPLE_QOS
 from dualjoint_ros.tools.bag_storage import BagWriter, RecorderError, repair
 
 FLUSH_PERIOD = 0.5  # s, default time between two flushes to the file

@@ -25,7 +25,7 @@ from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
-from dualjoint_ros.nodes.base import LOOP_QOS
+from dualjoint_ros.nodes.qos import LOOP_QOS
 from msg_adapters import MessageError, reference_to_msg
 
 _NS = 1_000_000_000
