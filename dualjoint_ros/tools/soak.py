@@ -21,12 +21,11 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
-from dualjoint_ros.tools.loop_benchmark import (
+from dualjoint_ros.tools.benchmark.figures import LAYOUTS, SYSTEM_NODES
+from dualjoint_ros.tools.benchmark.measurement import (
     child_environment,
     commands,
-    LAYOUTS,
     MeasuredProcessGroup,
-    SYSTEM_NODES,
 )
 
 

@@ -8,12 +8,15 @@ import pytest
 from ros_helpers import executable
 
 from dualjoint_ros.tools import loop_benchmark
-from dualjoint_ros.tools.loop_benchmark import (
+from dualjoint_ros.tools.benchmark import figures as benchmark_figures
+from dualjoint_ros.tools.benchmark import report
+from dualjoint_ros.tools.benchmark.figures import (
     combine_windows,
     LOCKSTEP_NOT_AVAILABLE,
     LOOP_FIGURES,
     ratio,
     ratios,
+    settling,
 )
 
 RATE = 200.0
@@ -55,6 +58,75 @@ def test_combine_windows_without_latency_reports_none():
         combine_windows([])
 
 
+def test_combine_windows_reports_the_worst_window():
+    windows = [_window(0.0, 1.0, 1000.0, 0.999, 1, 0.2, 0.5, 0.9),
+               _window(1.0, 2.0, 940.0, 0.85, 150, 0.3, 4.0, 9.0),
+               _window(2.0, 3.0, 1000.0, 0.998, 2, 0.2, 0.6, 1.0)]
+    figures = combine_windows(windows)
+    assert figures['deadline_hit_rate_worst_window'] == 0.85
+    assert figures['achieved_rate_worst_window_hz'] == 940.0
+    assert figures['latency_p99_worst_window_ms'] == 4.0
+
+
+def _run(hit_rates, p99=0.5, start_s=0.0):
+    """Consecutive 1 s windows with these hit rates; the first is the one the loop closed in."""
+    return [_window(start_s + i, start_s + i + 1, 1000.0, hits, 0, 0.2, p99, 1.0)
+            for i, hits in enumerate(hit_rates)]
+
+
+def test_settling_finds_the_start_up_transient():
+    # The issue's run: 28 %, 85 %, 97 % before settling at 99.8 %.
+    observed = _run([0.1, 0.28, 0.85, 0.97, 0.998, 0.997, 0.999, 0.998, 0.996, 0.998])
+    out = settling(observed, measured=observed[-5:])
+    assert out['settle_s'] == pytest.approx(3.0)
+    assert [round(hits, 3) for _, hits, _ in out['transient']] == [0.28, 0.85, 0.97]
+    assert [t for t, _, _ in out['transient']] == pytest.approx([1.0, 2.0, 3.0])
+    assert out['steady_hit_rate_floor'] == pytest.approx(
+        0.998 - benchmark_figures.SETTLE_HIT_TOLERANCE)
+
+
+def test_settling_is_zero_when_the_first_full_window_is_steady():
+    observed = _run([0.4, 0.999, 0.998, 0.999, 0.999])
+    out = settling(observed, measured=observed[1:])
+    assert out['settle_s'] == 0.0 and out['transient'] == []
+
+
+def test_settling_ignores_one_stall_after_the_start():
+    # One disturbed window later on does not move the settling point: steady = 3 in a row.
+    observed = _run([0.5, 0.99, 0.9, 0.999, 0.999, 0.999, 0.92, 0.999, 0.999, 0.999])
+    assert settling(observed, measured=observed[3:])['settle_s'] == pytest.approx(2.0)
+
+
+def test_settling_watches_latency_too():
+    observed = _run([0.5] + [1.0] * 6)
+    for window in observed[1:3]:
+        window['latency_p99_ms'] = 5.0  # every sample in time, but slow: not yet steady
+    out = settling(observed, measured=observed[3:])
+    assert out['settle_s'] == pytest.approx(2.0) and len(out['transient']) == 2
+    assert out['steady_p99_ceiling_ms'] == pytest.approx(benchmark_figures.SETTLE_P99_FACTOR * 0.5)
+
+
+def test_settling_reports_none_when_never_steady():
+    observed = _run([0.5, 0.6, 0.999, 0.7])
+    observed[3]['latency_p99_ms'] = 10.0
+    out = settling(observed, measured=observed[2:3])
+    assert out['settle_s'] is None and len(out['transient']) == 3
+    with pytest.raises(ValueError, match='observed and the measured'):
+        settling([], observed)
+
+
+def test_report_shows_settling_and_worst_window():
+    figures = dict(combine_windows(_run([0.999, 0.85, 0.999])), startup_s=1.5,
+                   **settling(_run([0.3, 0.9, 0.999, 0.999, 0.999]), _run([0.999] * 3)))
+    config = {'rate_hz': 500.0, 'layout': 'composed', 'system': figures, 'baseline': figures,
+              'ratio': ratios(figures, figures)}
+    rows = report._startup_rows(config)
+    assert rows[0][3:7] == ['1.5', '1 s', '90.0 %', '85.000 %']
+    assert rows[-1][2] == '**ratio**' and rows[-1][6] == '1.0000x'
+    line = report.summary(dict(figures, cpu_total_percent=50.0))
+    assert 'worst window hits 85.000 %' in line and 'settled after 1 s' in line
+
+
 def test_ratio_refuses_missing_zero_and_text():
     assert ratio(3.0, 2.0) == 1.5
     assert ratio(1.0, 0.0) is None
@@ -74,6 +146,7 @@ def test_ratios_match_processes_to_their_ring_counterpart():
     assert out['deadline_hit_rate'] is None
     assert out['processes']['sensor_fusion'] == {'cpu_percent': 4.0, 'rss_mib': 1.25}
     assert out['processes']['reference_generator'] == {'cpu_percent': None, 'rss_mib': None}
+    assert out['deadline_hit_rate_worst_window'] is None
 
 
 def _check_loop_figures(figures, processes):
@@ -114,15 +187,15 @@ def test_short_run_reports_every_figure(tmp_path):
         (RATE, 'separate'), (RATE, 'composed')]
     for config in report['configurations']:
         separate = config['layout'] == 'separate'
-        _check_loop_figures(config['system'], loop_benchmark.SYSTEM_NODES if separate
+        _check_loop_figures(config['system'], benchmark_figures.SYSTEM_NODES if separate
                             else ('system',))
-        _check_loop_figures(config['baseline'], loop_benchmark.RING_NODES if separate
+        _check_loop_figures(config['baseline'], benchmark_figures.RING_NODES if separate
                             else ('relay_ring',))
         for key in LOOP_FIGURES:
             assert config['ratio'][key] == pytest.approx(
                 config['system'][key] / config['baseline'][key]), key
         for name, usage in config['ratio']['processes'].items():
-            counterpart = loop_benchmark.COUNTERPART.get(name)
+            counterpart = benchmark_figures.COUNTERPART.get(name)
             if counterpart is None:
                 assert usage['cpu_percent'] is None
                 continue
@@ -153,6 +226,14 @@ def test_short_run_reports_every_figure(tmp_path):
     markdown = (tmp_path / 'benchmark.md').read_text()
     assert '| 200 | composed | **ratio** |' in markdown
     assert machine['cpu_model'] in markdown and '## Per-sample compute' in markdown
+    assert '## Start-up and worst 1 s window' in markdown
+    for config in report['configurations']:
+        for subject in ('system', 'baseline'):
+            figures = config[subject]
+            assert 0.0 <= figures['deadline_hit_rate_worst_window'] <= figures['deadline_hit_rate']
+            assert figures['latency_p99_worst_window_ms'] >= figures['latency_p99_ms']
+            assert figures['settle_s'] is None or figures['settle_s'] >= 0.0
+            assert len(figures['startup_windows_raw']) >= 1
     assert 'relay_ring' in result.stdout  # the table is printed too
 
 
