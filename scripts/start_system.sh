@@ -8,6 +8,8 @@
 # <log dir>/pids.  Ctrl-C or SIGTERM stops every node (SIGINT, then SIGKILL after 5 s) and
 # leaves no process behind.  Uses `ros2 run` where the ros2 command exists, the installed
 # executables (found through the ament index, as ros2 run finds them) otherwise.
+# Discovery: the nodes load config/fastdds_fast_discovery.xml (a restarted node rejoins without
+# waiting for Fast DDS's 3 s announcements; docs/performance.md) unless the caller set its own.
 set -u
 
 nodes='hydraulic_plant sensor_fusion joint_controller force_allocator reference_generator'
@@ -19,13 +21,16 @@ while [ $# -gt 0 ]; do
     --namespace) ros_args+=(-r "__ns:=$2"); shift 2 ;;
     --log-dir) log_dir=$2; shift 2 ;;
     --nodes) nodes=$2; shift 2 ;;
-    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
     *) echo "start_system.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
 
 # shellcheck disable=SC1091
 source "$(dirname "$0")/dualjoint_run.sh"
+FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-$(cd "$(dirname "$0")/.." \
+  && pwd)/config/fastdds_fast_discovery.xml}
+export FASTRTPS_DEFAULT_PROFILES_FILE
 
 mkdir -p "$log_dir"
 : > "$log_dir/pids"

@@ -61,7 +61,8 @@ def _capture(publisher):
     return box
 
 
-def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
+def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine',
+                    clock=time.perf_counter_ns):
     """
     Time the per-sample handlers of fusion, controller and allocator, called directly.
 
@@ -72,7 +73,8 @@ def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
     (on_actuators: its actuator health check; on_effort), whose force command closes the loop;
     the reference comes from ReferenceGeneratorNode at its own rate.  The ring's relays are
     timed on the same messages.  Returns median/p99/mean in microseconds of each handler and of
-    their sum.
+    their sum.  ``clock``: the ns clock read around each part; ``time.thread_time_ns`` times
+    the CPU this thread used, which on a loaded machine leaves out the time it was preempted.
     """
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
@@ -102,7 +104,6 @@ def measure_compute(iterations, rate_hz, domain_id, warmup=500, profile='sine'):
                 'relay_1_us', 'relay_2_us',
                 'relay_3_us', 'relay_sum_us')
         times = {key: [] for key in keys}
-        clock = time.perf_counter_ns
         stamp = plant.now_ns()
         period_ns = int(round(period * 1e9))
         command = (0.0, 0.0)
