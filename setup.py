@@ -31,7 +31,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.json')),
+        ('share/' + PACKAGE + '/config',
+         glob('config/*.yaml') + glob('config/*.json') + glob('config/*.xml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -10,6 +10,8 @@
 # <log dir>/pids.  Ctrl-C or SIGTERM stops every node (SIGINT, then SIGKILL after 5 s) and
 # leaves no process behind.  Uses `ros2 run` where the ros2 command exists, the installed
 # executables (found through the ament index, as ros2 run finds them) otherwise.
+# Discovery: the nodes load config/fastdds_fast_discovery.xml (a restarted node rejoins without
+# waiting for Fast DDS's 3 s announcements; docs/performance.md) unless the caller set its own.
 set -u
 
 nodes='hydraulic_plant sensor_fusion joint_controller force_allocator reference_generator'
@@ -29,6 +31,9 @@ done
 
 # shellcheck disable=SC1091
 source "$(dirname "$0")/dualjoint_run.sh"
+FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-$(cd "$(dirname "$0")/.." \
+  && pwd)/config/fastdds_fast_discovery.xml}
+export FASTRTPS_DEFAULT_PROFILES_FILE
 
 mkdir -p "$log_dir"
 : > "$log_dir/pids"
