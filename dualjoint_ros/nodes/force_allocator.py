@@ -53,7 +53,7 @@ class ForceAllocatorNode(DualJointNode):
     """Split the commanded joint torque between the two actuators."""
 
     NODE_NAME = 'force_allocator'
-    INACTIVE_OUTPUT = 'zero forces (valves centred) sent as a safe output on deactivation'
+    INACTIVE_OUTPUT = 'valves centred (a safe output) sent on deactivation'
     PARAMS = GEOMETRY_PARAMS + (
         Param('mode', 'two_norm', 'Allocation: minimum 2-norm (eq. 8), minimum infinity-norm '
               '(eq. 9), blend of the two, or 2-norm plus null-space preload (eq. 10)',
@@ -108,8 +108,8 @@ class ForceAllocatorNode(DualJointNode):
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
     def deactivate_node(self):
-        """Inactive: zero forces (valves centred) now, as a safe output."""
-        self._zero_forces(self.now_ns())
+        """Inactive: valves centred now, as a safe output."""
+        self._centre_valves(self.now_ns())
 
     def apply_parameters(self, changed, built):
         """Allocation settings are read at every sample; a tuned fault monitor is the new one."""

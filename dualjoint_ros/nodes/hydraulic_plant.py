@@ -110,15 +110,18 @@ class HydraulicPlantNode(DualJointNode):
     """Simulate the joint at a fixed rate and serve its sensors like hardware."""
 
     NODE_NAME = 'hydraulic_plant'
-    INACTIVE_OUTPUT = 'valves centred (zero force), simulation held, no samples'
+    INACTIVE_OUTPUT = 'valves centred (the hold), simulation paused, no samples'
     PARAMS = GEOMETRY_PARAMS + (
         Param('rate_hz', 500.0, 'Sample rate of the plant, the rate of the whole loop', 'Hz',
               low=10.0, high=5000.0, read_only=True),
-        Param('inertia', 0.71, 'True load inertia I [paper]', 'kg m^2', low=0.001, high=100.0),
+        Param('inertia', 0.71, 'True load inertia I [paper] (from 0.05: a lighter load needs '
+              'simulation substeps below 0.1 ms for its end stops and friction)', 'kg m^2',
+              low=0.05, high=100.0),
         Param('viscous_friction', 0.05, 'Viscous friction b [estimate]', 'N m s/rad',
               low=0.0, high=1000.0),
-        Param('coulomb_friction', 0.1, 'Coulomb friction T_c (tanh-smoothed) [estimate]',
-              'N m', low=0.0, high=1000.0),
+        Param('coulomb_friction', 0.1, 'Coulomb friction T_c (tanh-smoothed) [estimate] (to 30: '
+              'stronger friction on the default load needs substeps below 0.1 ms)', 'N m',
+              low=0.0, high=30.0),
         Param('force_model', 'valve_chamber', 'Actuator force loop: valve and chamber '
               '(Merritt) model, or a rate-limited first-order lag [estimate]',
               choices=FORCE_MODELS, read_only=True),
@@ -144,8 +147,9 @@ class HydraulicPlantNode(DualJointNode):
               low=0.0, high=1000.0),
         Param('disturbance.start_time', 0.0, 'Simulated time at which a step or sine '
               'disturbance starts', 's', low=0.0, high=1e6),
-        Param('initial_angle', 0.785, 'Joint angle at start', 'rad', low=-3.2, high=3.2,
-              read_only=True),
+        Param('initial_angle', 0.785, 'Joint angle at start, within the end stops '
+              '(-10 deg, geometry.psi + 10 deg; the range shown is for the default psi)', 'rad',
+              low=-0.17, high=1.74, read_only=True),
         Param('seed', 1, 'Seed of the sensor noise', low=0, high=2**31 - 1, read_only=True),
         Param('link.drop_fraction', 0.0, 'Injected link fault: fraction of incoming force '
               'commands lost', low=0.0, high=1.0),
@@ -214,8 +218,9 @@ class HydraulicPlantNode(DualJointNode):
         self.simulated_ns = self.last_tick_ns = None
 
     def deactivate_node(self):
-        """Inactive: valves centred (zero force) at once; the samples stop."""
+        """Inactive: valves centred (the hold) at once, until a fresh command; samples stop."""
         self.command = (0.0, 0.0)
+        self.command_safe = True
 
     def apply_parameters(self, changed, built):
         """Apply live changes to the running simulation, keeping its state."""

@@ -39,6 +39,7 @@ from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.reference_track import (
     ReferenceTrack,
     TrajectoryLimits,
+    TrajectoryLimitsError,
     TrajectoryRefusedError,
 )
 from dualjoint_ros.core.signals import EffortCommand, ReferencePoint
@@ -82,6 +83,10 @@ def _trajectory_limits(params):
     end (each actuator is singular at its own dead centre).
     """
     margin, psi = params['trajectory.angle_margin'], params['geometry.psi']
+    if not 2.0 * margin < psi:
+        raise TrajectoryLimitsError(
+            f'trajectory.angle_margin = {margin:g} rad leaves no angle range within (0, '
+            f'geometry.psi = {psi:g}) rad: it must be below psi / 2')
     return TrajectoryLimits(params['trajectory.max_velocity'],
                             params['trajectory.max_acceleration'], margin, psi - margin)
 
@@ -116,8 +121,8 @@ class JointControllerNode(DualJointNode):
               '[estimate: the attainable 41 N m over the lightest load of the paper, 0.36 kg m^2, '
               'is 114 rad/s^2]', 'rad/s^2', low=0.01, high=100000.0),
         Param('trajectory.angle_margin', 0.0873, 'Trajectories must keep this far inside '
-              '(0, geometry.psi), where both actuators carry load (5 deg)', 'rad', low=0.0,
-              high=1.5),
+              '(0, geometry.psi), where both actuators carry load (5 deg; at most psi / 2 '
+              'less a little: 0.75 with the default psi)', 'rad', low=0.0, high=0.75),
         *MIXSYN_PARAMS,
         INPUT_TIMEOUT,
     )

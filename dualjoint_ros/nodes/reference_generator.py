@@ -115,7 +115,11 @@ class ReferenceGeneratorNode(DualJointNode):
         self.publish_reference(self.now_ns())
 
     def publish_reference(self, now):
-        """Publish the reference preview starting at now (ns)."""
+        """Publish the reference preview starting at now (ns); never stamped 0 ("on receipt")."""
+        if now <= 0:  # under use_sim_time before the first /clock
+            self.drop(self.publisher.topic_name, 'refusing to publish a reference stamped 0 '
+                      '(no /clock yet): a zero stamp means "start on receipt"')
+            return
         self.published_ns = now
         preview = self.preview(now)
         self.last_point = preview.points[0]

@@ -14,9 +14,8 @@ from dualjoint_ros.core.control_law import (
     ControllerConfigError,
     JointController,
     MIXSYN_DEFAULTS,
-    MixsynLaw,
-    tustin,
 )
+from dualjoint_ros.core.state_space_law import MixsynLaw, tustin
 from dualjoint_ros.core.synthesis import (
     check_problem,
     design_weights,

@@ -1,25 +1,27 @@
 """
-Crashes and restarts (issue 6): kill -9 each node in turn during a run.
+Crashes and restarts: kill -9 each node in turn during a run.
 
 One system tracks the sine of 0.2 rad at 0.5 Hz about 0.785 rad (the profile is in its params
 file, so a restarted reference generator starts it again).  Each node in turn is killed with
 SIGKILL, held dead for a second and restarted with the same arguments.  Measured: the others
 keep running; the plant holds with its valves centred (joint/true_state marked
 valves_centred) within input_timeout of the kill when the node is on the loop path, and the
-downstream watchdogs publish their safe outputs; the joint stays within the oil column's
-swing of where the hold began (a kill at standstill: a few mrad); after the restart, the time
-until the loop is closed again (the plant obeys force commands again: Python start-up and
-discovery, not the control system's doing) and from there until
+downstream watchdogs publish their safe outputs; a killed reference generator sends nothing
+safe: the controller holds the last reference (WARN) and the joint stays where it was; the
+joint stays within the oil column's swing of where the hold began (a kill at standstill: a
+few mrad); after the restart, the time until the loop is closed again (the plant obeys force
+commands again: Python start-up and discovery, not the control system's doing) and from there
+until
 the tracking is back within 20 mrad for half a second, which must be within 2 s (5 s for the
 plant, which comes back as a new joint at rest at its initial angle); the controller's PID
 integral stays held while the actuation is gone, and no actuator is latched as failed.
 
-Mid-move (issue 16): the allocator killed while the joint moves at about 0.4 rad/s and kept
+Mid-move: the allocator killed while the joint moves at about 0.4 rad/s and kept
 dead for 3.5 s.  The plant's watchdog centres the valves after input_timeout; the oil columns
 (1057 N m/rad at 45 deg) stop the joint within v sqrt(I / k_j) (10 mrad at 0.4 rad/s) of where
 the hold began, it springs back and rests within a few tenths of a mrad of that point,
-creeping only by leakage.  Until this issue the safe state was zero force: the joint coasted
-on, stopped only by friction.
+creeping only by leakage.  A safe state of zero force would let it coast on, stopped only by
+friction.
 """
 
 import math
@@ -97,8 +99,10 @@ FIRST_OUTPUT = {'sensor_fusion': 'joint', 'joint_controller': 'effort',
 GOES_ERROR = {'sensor_fusion': ('joint_controller', 'force_allocator'),
               'joint_controller': ('force_allocator',),
               'force_allocator': ('hydraulic_plant',),
-              'reference_generator': ('joint_controller',),
+              'reference_generator': (),
               'hydraulic_plant': ('joint_controller', 'force_allocator')}
+# A lost reference is no reason to let go: the controller holds it (WARN), nothing goes safe.
+REFERENCE_HELD_BAND = 0.01  # rad: the joint, slow at the kill, stays this close to where it was
 ORDER = ('sensor_fusion', 'joint_controller', 'force_allocator', 'reference_generator',
          'hydraulic_plant')
 
@@ -138,6 +142,9 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     errors_seen = {other: system.diagnostics.wait(
         f'/{other}', killed, is_level(DiagnosticStatus.ERROR), 2 * DIAGNOSTICS_PERIOD_S + 0.5)
         for other in GOES_ERROR[name]}
+    holding_seen = name != 'reference_generator' or system.diagnostics.wait(
+        '/joint_controller', killed, lambda entry: entry[2] == DiagnosticStatus.WARN
+        and 'holding' in entry[3], 2 * DIAGNOSTICS_PERIOD_S + 0.5)
     time.sleep(max(0.0, (killed + DEAD_S * 1e9 - now_ns()) * 1e-9))
     survivors = {other: system.nodes[other].poll() is None for other in others}
     restarted = now_ns()
@@ -158,6 +165,9 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
         safe = None  # no plant: its valves are not simulated; the others go safe
     else:
         safe = held_from(system, killed, restarted)
+    at_kill = in_window(system['truth'], killed)[0].position[0]
+    reference_hold = max(abs(msg.position[0] - at_kill) for msg in in_window(
+        system['truth'], killed, restarted))
     held = hold_figures(system, killed, safe, restarted) if safe else None
     safe_outputs_seen = {
         topic: min((stamp(msg) for msg in safe_outputs(system[topic], killed, restarted)),
@@ -197,11 +207,13 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
           f'{ms(plant_stall):.1f} ms; allocator latched {latched}; max error per 0.5 s after '
           f'the node was back: {", ".join(f"{1e3 * b:.0f}" for b in bins)} mrad; '
           f'{hold_note(held) if safe else "no plant"}')
+    held_note = (f'the controller held the joint within {1e3 * reference_hold:.1f} mrad of '
+                 'where it was (WARN holding); ') if name == 'reference_generator' else ''
     TABLE.add(f'kill -9 {name}', all(survivors.values()) and alive and back is not None,
-              ms(safe - killed) if safe else (
+              ms(safe - killed) if safe else '-' if name == 'reference_generator' else (
                   f'others safe {ms(first_safe - killed):.0f}' if first_safe else 'never'),
               ms(back - restarted) if back else 'never', lost,
-              (f'{hold_note(held)}; ' if safe else '')
+              held_note + (f'{hold_note(held)}; ' if safe else '')
               + (f'loop closed {ms(back_up - restarted):.0f} ms after the restart (start-up, '
                  f'discovery), tracking {ms(back - judged):.0f} ms later' if back
                  else 'tracking never back'))
@@ -218,17 +230,22 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
                      f'{name} was killed with SIGKILL')
     missing = [other for other, seen in errors_seen.items() if seen is None]
     assert missing == [], f'no ERROR from {missing} after {name} died'
-    if name != 'hydraulic_plant':
+    if name == 'reference_generator':
+        assert holding_seen, 'the controller never reported holding after the reference died'
+        assert safe is None and safe_outputs_seen == {'effort': None, 'force': None}, \
+            (safe, safe_outputs_seen)
+        assert reference_hold < REFERENCE_HELD_BAND, f'moved {1e3 * reference_hold:.1f} mrad'
+    elif name != 'hydraulic_plant':
         assert safe is not None, 'the plant never centred its valves'
         assert safe - killed <= SAFE_BOUND_NS + max(0, plant_stall - 2_000_000), \
             (ms(safe - killed), ms(plant_stall))
         assert held['swing'] <= swing_bound(held), held
-    if name in ('sensor_fusion', 'reference_generator', 'hydraulic_plant'):
+    if name in ('sensor_fusion', 'hydraulic_plant'):
         # The controller's watchdog publishes zero torque as a safe output.
         assert safe_outputs_seen['effort'] is not None
         assert safe_outputs_seen['effort'] - killed <= SAFE_BOUND_NS + late['effort'], \
             (ms(safe_outputs_seen['effort'] - killed), ms(late['effort']))
-    if name != 'force_allocator':
+    if name not in ('force_allocator', 'reference_generator'):
         assert safe_outputs_seen['force'] is not None
         assert safe_outputs_seen['force'] - killed <= SAFE_BOUND_NS + late['force'], \
             (ms(safe_outputs_seen['force'] - killed), ms(late['force']))

@@ -9,6 +9,7 @@ from rclpy.parameter import Parameter
 from ros_helpers import private_context
 import yaml
 
+from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.parameters import ParameterError
 from dualjoint_ros.nodes.system import NODE_CLASSES
 from dualjoint_ros.tools.parameter_table import BEGIN, DOCUMENT, END, markdown, tables_in, write
@@ -49,6 +50,36 @@ def test_defaults_file_matches_the_declarations(make_node, node_class):
             assert node.get_parameter(name).value == pytest.approx(value), name
     missing = [name for name in declared if name not in values and not name.startswith('fault.')]
     assert missing == []
+
+
+def _range_edges():
+    """Yield (node class, parameter name, edge value) for every bounded numeric parameter."""
+    for node_class in NODE_CLASSES:
+        for param in node_class.PARAMS:
+            if param.kind in (int, float):
+                for edge in (param.low, param.high):
+                    if edge is not None:
+                        yield node_class, param.name, param.kind(edge)
+
+
+@pytest.mark.parametrize('node_class, name, edge', list(_range_edges()),
+                         ids=lambda v: getattr(v, 'NODE_NAME', str(v)))
+def test_every_declared_range_edge_is_accepted_by_the_core(make_node, node_class, name, edge):
+    """
+    A value the descriptor allows builds (the other parameters at their defaults).
+
+    The one accepted refusal is a coupled constraint, which names the other parameter it
+    involves (the initial angle within the end stops that geometry.psi sets, say); a refusal
+    that names no other declared parameter is a range the core does not honour.
+    """
+    node = make_node(node_class)
+    candidate = {**node.params, name: edge}
+    try:
+        node.build(candidate)
+    except ConfigurationError as error:
+        others = [other.name for other in node_class.PARAMS
+                  if other.name != name and other.name in str(error)]
+        assert others, f'{name} = {edge!r} is declared but refused: {error}'
 
 
 def _set(node, name, value):

@@ -261,10 +261,15 @@ def test_second_namespaced_instance_runs_without_crosstalk(processes, domain_id)
         moved = wait_until(
             lambda: abs(joint_reading_from_msg(second[-1]).gamma - 0.985) < 5e-3, 20)
         assert moved, joint_reading_from_msg(second[-1]).gamma
-        # Crosstalk would step the first joint by 0.2 rad too; holding, it stays within the
-        # timing noise of ten processes on two cores (seen up to 2.2 mrad).
-        still = [abs(joint_reading_from_msg(msg).gamma - 0.785) for msg in first[-2000:]]
-        assert max(still) < 10e-3, f'first joint moved by {1e3 * max(still):.2f} mrad'
+        time.sleep(2.0)  # the first joint watched while the second holds its step
+        # Crosstalk would step the first joint by 0.2 rad too, and keep it there.  Holding, it
+        # stays within the timing noise of ten processes on two cores (seen up to 2.2 mrad),
+        # but a stall of the machine can centre its valves and release them (a transient of
+        # 46 mrad seen once in CI): the median is bounded tightly, the peak by half the step.
+        still = sorted(abs(joint_reading_from_msg(msg).gamma - 0.785) for msg in first[-1000:])
+        median, peak = still[len(still) // 2], still[-1]
+        assert median < 5e-3 and peak < 0.1, \
+            f'first joint moved by {1e3 * median:.2f} mrad (median), {1e3 * peak:.2f} mrad (peak)'
         assert probe.get_parameters('/reference_generator', ['profile']) == {'profile': 'hold'}
     finally:
         probe.close()
