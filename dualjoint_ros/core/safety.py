@@ -27,7 +27,7 @@ class InputWatchdog:
         """Return the input's age in s, or None before the first input."""
         return None if self.last_ns is None else (now_ns - self.last_ns) * 1e-9
 
-    def check(self, now_ns):
+    def is_stale(self, now_ns):
         """Return True when the input is stale at now_ns (latches until the next arrival)."""
         if self.last_ns is None or now_ns - self.last_ns > self.timeout_ns:
             self.tripped = True

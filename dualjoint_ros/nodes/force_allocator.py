@@ -201,7 +201,7 @@ class ForceAllocatorNode(DualJointNode):
     def on_watchdog(self):
         """Send the safe output (valves centred) while the effort command is stale."""
         now = self.now_ns()
-        if self.command_input.check(now):
+        if self.command_input.is_stale(now):
             self._centre_valves(now)
 
     def _centre_valves(self, now_ns):
@@ -218,7 +218,7 @@ class ForceAllocatorNode(DualJointNode):
                   'failed_actuator': self.params['failed_actuator']}
         age = self.command_input.age(now_ns)
         values['command_input_age_s'] = 'never' if age is None else age
-        if self.command_input.check(now_ns):
+        if self.command_input.is_stale(now_ns):
             return 'ERROR', ('safe output (valves centred): joint/effort_command stale or '
                              'never received'), values
         failed_list = self.failed_actuators()

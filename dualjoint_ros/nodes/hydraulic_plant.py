@@ -170,10 +170,14 @@ class HydraulicPlantNode(DualJointNode):
                         params[f'fault.sensor_{index}.magnitude'])
             ActuatorFault(params[f'fault.actuator_{index}.mode'],
                           params[f'fault.actuator_{index}.magnitude'])
-        if params['lockstep'] and self.sim_time:
-            raise ParameterError('lockstep: the plant publishes /clock itself; start it '
-                                 'without use_sim_time (only the other nodes use it)')
+        self.check_sim_time(params, self.sim_time)
         return _plant(params)
+
+    def check_sim_time(self, params, sim_time):
+        """Refuse use_sim_time on a lockstep plant, at start and live alike."""
+        if params['lockstep'] and sim_time:
+            raise ParameterError('lockstep: the plant publishes /clock itself; run it '
+                                 'without use_sim_time (only the other nodes use it)')
 
     def configure_node(self, built):
         """Take the plant, then the publishers, the input and the stepping."""
@@ -337,7 +341,7 @@ class HydraulicPlantNode(DualJointNode):
 
     def hold_reason(self, now_ns):
         """Return why the valves are centred at now_ns ('' when the command is obeyed)."""
-        if self.command_input.check(now_ns):
+        if self.command_input.is_stale(now_ns):
             return 'stale commands'
         return 'safe output command' if self.command_safe else ''
 
@@ -388,7 +392,7 @@ class HydraulicPlantNode(DualJointNode):
             values['hold_angle_rad'] = plant.hold_angle
             values['hold_offset_mrad'] = 1e3 * (plant.gamma - plant.hold_angle)
             values['hold_duration_s'] = plant.time - plant.hold_time
-        if self.command_input.check(now_ns):
+        if self.command_input.is_stale(now_ns):
             return 'ERROR', ('valves centred (joint held): force command stale or never '
                              'received'), values
         if self.command_safe:

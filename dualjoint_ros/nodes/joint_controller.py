@@ -261,7 +261,7 @@ class JointControllerNode(DualJointNode):
     def on_watchdog(self):
         """Send the safe output while joint/state is stale (a stale reference is held instead)."""
         now = self.now_ns()
-        if self.state_input.check(now):
+        if self.state_input.is_stale(now):
             self._go_safe(now)
 
     def _go_safe(self, now_ns):
@@ -286,7 +286,7 @@ class JointControllerNode(DualJointNode):
                   'refused_trajectories': self.refused}
         if self.last_refusal:
             values['last_refused_trajectory'] = self.last_refusal
-        if self.state_input.check(now_ns):
+        if self.state_input.is_stale(now_ns):
             return 'ERROR', ('safe output (valves centred): joint/state stale or never '
                              'received'), values
         trajectory, stamp = self.track.current, self.last_stamp_ns

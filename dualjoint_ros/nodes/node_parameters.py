@@ -91,11 +91,17 @@ class NodeParameters:
                 spec = self._specs.get(parameter.name)
                 if spec is not None:
                     candidate[parameter.name] = check_value(spec, parameter.value)
+            sim_time = next((p.value for p in parameters if p.name == 'use_sim_time'), None)
+            if sim_time is not None and sim_time != self.sim_time:
+                self.check_sim_time(candidate, sim_time)
             self._pending = (candidate, self.build(candidate))
         except ConfigurationError as error:
             self._pending = None
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
+
+    def check_sim_time(self, params, sim_time):
+        """Raise ConfigurationError if this node cannot take use_sim_time = sim_time live."""
 
     def _post_set_parameters(self, parameters):
         changed = set()

@@ -122,7 +122,7 @@ class SensorFusionNode(DualJointNode):
         age = self.input.age(now_ns)
         values = {'input_age_s': age if age is not None else 'never'}
         result = self.last_result
-        if self.input.check(now_ns):
+        if self.input.is_stale(now_ns):
             return 'ERROR', 'no actuators/state input (stale or never received)', values
         values.update(disagreement_rad=result.disagreement, sensor_1_healthy=result.healthy_1,
                       sensor_2_healthy=result.healthy_2, source=result.source)

@@ -47,6 +47,7 @@ from dualjoint_ros.tools.benchmark.measurement import (
     wait_for_quiet_machine,
 )
 from dualjoint_ros.tools.benchmark.report import render_markdown, summary
+from dualjoint_ros.tools.processes import raise_interrupt
 
 __all__ = ['main', 'parse_args']
 
@@ -113,10 +114,6 @@ class _Domains:
         return domain
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def _measure(subject, layout, rate, domains, args, log_root, lockstep=False):
     tag = f'{rate:g}hz_{layout}_{subject}' + ('_lockstep' if lockstep else '')
     if args.quiet_wait > 0:
@@ -155,7 +152,7 @@ def main(argv=None):
                                                    for p in args.system_params_file],
                            'lockstep_available': lockstep_available()},
               'configurations': [], 'compute': None, 'lockstep': {}}
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    previous = signal.signal(signal.SIGTERM, raise_interrupt)
     failed = False
     try:
         say(f'loop_benchmark: {len(plan)} configurations of {args.duration:g} s '

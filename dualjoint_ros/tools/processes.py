@@ -10,7 +10,22 @@ import signal
 import subprocess
 import time
 
+import yaml
+
 STOP_TIMEOUT = 10.0  # s (wall) after SIGINT before SIGKILL
+
+
+def write_params_file(path, params, comment=''):
+    """Write a --params-file YAML of {node: {name: value}} to path (a comment line first)."""
+    document = {node: {'ros__parameters': values} for node, values in params.items()}
+    path.write_text((f'# {comment}\n' if comment else '')
+                    + yaml.safe_dump(document, sort_keys=False))
+    return path
+
+
+def raise_interrupt(signum, frame):
+    """Signal handler: turn SIGTERM into KeyboardInterrupt, so a tool run cleans up as on ^C."""
+    raise KeyboardInterrupt
 
 
 def _signal_group(process, sig):

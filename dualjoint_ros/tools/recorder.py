@@ -29,7 +29,6 @@ reach the kernel at each flush, not the disk: a power cut can lose more (no fsyn
 import argparse
 from datetime import datetime
 from pathlib import Path
-import signal
 import sys
 import time
 from typing import NamedTuple
@@ -56,6 +55,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from dualjoint_ros.nodes.process import StopRequest
 from dualjoint_ros.nodes.qos import DIAGNOSTICS_QOS, LOOP_QOS, SAMPLE_QOS
 from dualjoint_ros.tools.bag_storage import BagWriter, RecorderError, repair
 
@@ -175,18 +175,6 @@ class Recorder(Node):
 
 
 # -- command line -------------------------------------------------------------------------------
-class _StopRequest:
-    """Set by SIGINT or SIGTERM; the loop stops between callbacks and closes the bag."""
-
-    def __init__(self):
-        self.requested = False
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, self._request)
-
-    def _request(self, signum, frame):
-        self.requested = True
-
-
 def _positive(text):
     try:
         value = float(text)
@@ -290,7 +278,7 @@ def _spin(executor, recorder, bag, args, stop):
 def _record(args, ros_argv):
     """Record until SIGINT/SIGTERM or the duration; always close the bag."""
     rclpy.init(args=ros_argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = _StopRequest()
+    stop = StopRequest()  # the loop stops between callbacks and closes the bag
     bag = BagWriter(args.output)
     bag.set_custom_data('dualjoint_ros.recorder.topics', ','.join(args.topics))
     recorder = None

@@ -40,7 +40,7 @@ from sensor_msgs.msg import JointState
 from dualjoint_ros.core.metrics import percentile
 from dualjoint_ros.tools.benchmark.figures import SYSTEM_NODES
 from dualjoint_ros.tools.benchmark.measurement import child_environment, executable
-from dualjoint_ros.tools.processes import ProcessGroup
+from dualjoint_ros.tools.processes import ProcessGroup, write_params_file
 from msg_adapters import stamp_to_ns
 
 __all__ = ['main', 'measure_rejoin', 'RejoinError']
@@ -135,14 +135,6 @@ def running_at_ns(log_path):
     return None
 
 
-def _params_file(directory):
-    path = Path(directory) / 'rejoin_params.yaml'
-    lines = ['reference_generator:', '  ros__parameters:']
-    lines += [f'    {key}: {value!r}' for key, value in SINE.items()]
-    path.write_text('\n'.join(lines) + '\n')
-    return path
-
-
 def measure_rejoin(node, repeats, domain_id, log_dir, profile=None, dead_s=1.0,
                    settle_s=3.0, timeout=30.0):
     """
@@ -167,7 +159,9 @@ def measure_rejoin(node, repeats, domain_id, log_dir, profile=None, dead_s=1.0,
     os.environ.pop(PROFILE_VARIABLE, None)
     if profile is not None:  # the recorder's participant loads it too
         os.environ[PROFILE_VARIABLE] = env[PROFILE_VARIABLE]
-    argv = {name: [executable(name), '--ros-args', '--params-file', str(_params_file(log_dir))]
+    params = write_params_file(Path(log_dir) / 'rejoin_params.yaml',
+                               {'reference_generator': SINE})
+    argv = {name: [executable(name), '--ros-args', '--params-file', str(params)]
             for name in SYSTEM_NODES}
     group = ProcessGroup(env, log_dir, RejoinError)
     truth = TruthLog(domain_id)

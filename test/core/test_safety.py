@@ -7,14 +7,14 @@ MS = 1_000_000
 
 def test_input_is_stale_before_the_first_arrival_and_after_the_timeout():
     watchdog = InputWatchdog(0.05)
-    assert watchdog.check(0)
+    assert watchdog.is_stale(0)
     watchdog.arrived(10 * MS)  # ends the stale period
-    assert not watchdog.check(10 * MS)
-    assert not watchdog.check(60 * MS)
-    assert watchdog.check(61 * MS)
-    assert watchdog.check(62 * MS)  # latched until the next arrival
+    assert not watchdog.is_stale(10 * MS)
+    assert not watchdog.is_stale(60 * MS)
+    assert watchdog.is_stale(61 * MS)
+    assert watchdog.is_stale(62 * MS)  # latched until the next arrival
     watchdog.arrived(63 * MS)
-    assert not watchdog.check(63 * MS)
+    assert not watchdog.is_stale(63 * MS)
 
 
 def test_call_lateness_is_the_largest_delay_beyond_the_period_since_the_last_take():

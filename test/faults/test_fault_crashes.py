@@ -165,9 +165,10 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
         safe = None  # no plant: its valves are not simulated; the others go safe
     else:
         safe = held_from(system, killed, restarted)
-    at_kill = in_window(system['truth'], killed)[0].position[0]
-    reference_hold = max(abs(msg.position[0] - at_kill) for msg in in_window(
-        system['truth'], killed, restarted))
+    reference_hold = None  # with the reference generator dead: how far the held joint moved
+    if name == 'reference_generator':
+        outage = in_window(system['truth'], killed, restarted)
+        reference_hold = max(abs(msg.position[0] - outage[0].position[0]) for msg in outage)
     held = hold_figures(system, killed, safe, restarted) if safe else None
     safe_outputs_seen = {
         topic: min((stamp(msg) for msg in safe_outputs(system[topic], killed, restarted)),

@@ -251,3 +251,13 @@ def test_parameter_table_write_replaces_only_the_marked_part(tmp_path):
     (tmp_path / 'bare.md').write_text('no markers\n')
     with pytest.raises(ValueError, match='markers'):
         write(tmp_path / 'bare.md')
+
+
+def test_a_lockstep_plant_refuses_use_sim_time_live_as_at_start(make_node):
+    from dualjoint_ros.nodes.hydraulic_plant import HydraulicPlantNode
+    with pytest.raises(ParameterError, match='lockstep: the plant publishes /clock itself'):
+        make_node(HydraulicPlantNode, lockstep=True, use_sim_time=True)
+    node = make_node(HydraulicPlantNode, lockstep=True)
+    result = _set(node, 'use_sim_time', True)
+    assert not result.successful and 'publishes /clock itself' in result.reason
+    assert node.get_parameter('use_sim_time').value is False

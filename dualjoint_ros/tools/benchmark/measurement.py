@@ -35,7 +35,7 @@ from dualjoint_ros.tools.benchmark.figures import (
     SOURCE_NODE,
     SYSTEM_NODES,
 )
-from dualjoint_ros.tools.processes import ProcessGroup
+from dualjoint_ros.tools.processes import ProcessGroup, write_params_file
 
 __all__ = ['child_environment', 'commands', 'DiagnosticsWatch', 'lockstep_available',
            'lockstep_params', 'lockstep_plant_rate', 'machine_info', 'MeasuredProcessGroup',
@@ -241,18 +241,6 @@ class DiagnosticsWatch:
         rclpy.try_shutdown(context=self.context)
 
 
-def _params_file(path, params):
-    """Write a --params-file YAML of {node: {name: value}} (scalars only)."""
-    lines = []
-    for node, values in params.items():
-        lines += [f'{node}:', '  ros__parameters:']
-        for name, value in values.items():
-            text = ('true' if value else 'false') if isinstance(value, bool) else repr(value)
-            lines.append(f'    {name}: {text}')
-    path.write_text('\n'.join(lines) + '\n')
-    return path
-
-
 def lockstep_params(log_dir):
     """Return the params file that puts the system in lockstep (see LOCKSTEP_CONFIG)."""
     try:
@@ -261,7 +249,7 @@ def lockstep_params(log_dir):
         path = None
     if path is not None and path.is_file():
         return path
-    return _params_file(log_dir / LOCKSTEP_CONFIG, LOCKSTEP_SYSTEM_PARAMS)
+    return write_params_file(log_dir / LOCKSTEP_CONFIG, LOCKSTEP_SYSTEM_PARAMS)
 
 
 def lockstep_plant_rate(path):
@@ -292,7 +280,7 @@ def commands(subject, layout, rate_hz, log_dir, lockstep=False, params_files=())
             params = {'hydraulic_plant': {'rate_hz': float(rate_hz)},
                       # the reference preview on the plant's sample grid, as config/ advises
                       'reference_generator': {'preview_step': 1.0 / rate_hz}}
-            ros_args += ['--params-file', str(_params_file(log_dir / 'params.yaml', params))]
+            ros_args += ['--params-file', str(write_params_file(log_dir / 'params.yaml', params))]
         if layout == 'composed':
             return [('system', [executable('system'), *ros_args])]
         return [(name, [executable(name), *ros_args]) for name in SYSTEM_NODES]
