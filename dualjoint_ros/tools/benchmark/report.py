@@ -2,7 +2,7 @@
 The loop benchmark's report as Markdown.
 
 Machine, loop table, start-up and worst 1 s window, processes, per-sample compute, lockstep
-cycle rates, and the targets of issue 5.
+cycle rates, and the performance targets.
 """
 
 from dualjoint_ros.tools.benchmark.compute import COMPUTE_RELAY, COMPUTE_ROWS
@@ -114,7 +114,7 @@ def _table(header, rows):
 
 
 def evaluate_targets(report):
-    """Return rows (what, value, target, 'met'/'missed'/'n/a') of the issue 5 targets."""
+    """Return rows (what, value, target, 'met'/'missed'/'n/a') of the performance targets."""
     rows = []
     configs = {(c['layout'], c['rate_hz']): c for c in report['configurations']}
     for layout, rate, figure, sense, bound in TARGETS:
@@ -236,7 +236,7 @@ def render_markdown(report):
         rows.append([layout, _f(entry.get('system'), '.0f'), _f(entry.get('baseline'), '.0f'),
                      _f(entry.get('ratio'), '.3f', 'x')])
     lines += _table(['layout', 'system', 'baseline', 'ratio'], rows)
-    lines += ['', '## Targets (issue 5, for reference)', '']
+    lines += ['', '## Targets (for reference)', '']
     lines += _table(['figure', 'value', 'target', ''], evaluate_targets(report))
     return '\n'.join(lines) + '\n'
 
