@@ -23,12 +23,12 @@ import signal
 import subprocess
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
 import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from ros_helpers import wait_until
 from sensor_msgs.msg import JointState
+from test_system import diagnostics_of
 from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.control_law import JointController
@@ -194,17 +194,6 @@ def _client(probe):
     return LifecycleClient(probe.node, executor=probe.executor, timeout=15.0)
 
 
-def _diagnostics(probe):
-    latest = {}
-
-    def keep(msg):
-        for status in msg.status:
-            latest[status.name] = (status.level, status.message,
-                                   {kv.key: kv.value for kv in status.values})
-    probe.node.create_subscription(DiagnosticArray, '/diagnostics', keep, 50)
-    return latest
-
-
 def _state_in_diagnostics(diagnostics, state, names=NODES):
     return all(diagnostics.get(f'/{name}', (0, '', {}))[2].get('lifecycle_state') == state
                for name in names)
@@ -214,7 +203,7 @@ def test_every_node_goes_through_its_lifecycle_services(processes, probe):
     """Bring up, check, take down, kill -9 and restart the plant while the others wait."""
     started = {name: processes.start(name, '-p', 'autostart:=false') for name in NODES}
     client = _client(probe)
-    diagnostics = _diagnostics(probe)
+    diagnostics = diagnostics_of(probe)
     names = [f'/{name}' for name in NODES]
     states = client.wait_for_state(names, 'unconfigured', 30.0)
     assert set(states.values()) == {'unconfigured'}, states

@@ -1,7 +1,9 @@
 """Node parameters in-process: declared fully, loaded from YAML, refused with a reason."""
 
+import contextlib
 import math
 from pathlib import Path
+import threading
 
 import pytest
 from rclpy.exceptions import ParameterException
@@ -82,6 +84,29 @@ def test_every_declared_range_edge_is_accepted_by_the_core(make_node, node_class
         assert others, f'{name} = {edge!r} is declared but refused: {error}'
 
 
+@contextlib.contextmanager
+def spinning(node):
+    """Spin node on an executor of its own in a thread (as a process would), then stop it."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    running = threading.Event()
+    running.set()
+
+    def spin():
+        while running.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        yield node
+    finally:
+        running.clear()
+        thread.join(5)
+        executor.shutdown()
+
+
 def _set(node, name, value):
     return node.set_parameters([Parameter(name, value=value)])[0]
 
@@ -115,32 +140,13 @@ def test_wrong_type_is_refused_through_the_parameter_service(make_node, probe, n
     Type errors are refused by rclpy's own descriptor check, whose reason names the expected
     type (the parameter is the one the user just named).
     """
-    import threading
-
-    from rclpy.executors import SingleThreadedExecutor
-
     from dualjoint_ros.nodes.joint_controller import JointControllerNode
-    node = make_node(JointControllerNode)
-    executor = SingleThreadedExecutor(context=node.context)
-    executor.add_node(node)
-    spinning = threading.Event()
-    spinning.set()
-
-    def spin():
-        while spinning.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
-    try:
+    with spinning(make_node(JointControllerNode)):
         result, = probe.set_parameters('joint_controller', {name: value})
         assert not result.successful
         assert 'Wrong parameter type' in result.reason and expected in result.reason
         kept = probe.get_parameters('joint_controller', [name])[name]
         assert type(kept) is not type(value)
-    finally:
-        spinning.clear()
-        thread.join(5)
-        executor.shutdown()
 
 
 def test_read_only_parameter_cannot_change_live(make_node):
@@ -178,34 +184,16 @@ def test_mixsyn_is_selected_live_and_a_refused_design_changes_nothing(make_node)
 
 def test_mixsyn_through_the_parameter_service(make_node, probe):
     """`ros2 param set /joint_controller controller_type mixsyn`: the service path, spinning."""
-    import threading
-
-    from rclpy.executors import SingleThreadedExecutor
-
     from dualjoint_ros.nodes.joint_controller import JointControllerNode
     node = make_node(JointControllerNode)
-    executor = SingleThreadedExecutor(context=node.context)
-    executor.add_node(node)
-    spinning = threading.Event()
-    spinning.set()
-
-    def spin():
-        while spinning.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
-    try:
+    with spinning(node):
         result, = probe.set_parameters('joint_controller', {'controller_type': 'mixsyn'})
         assert result.successful, result.reason
         assert probe.get_parameters('joint_controller', ['controller_type']) == {
             'controller_type': 'mixsyn'}
         result, = probe.set_parameters('joint_controller', {'mixsyn.inertia_ratio_min': 0.01})
         assert not result.successful and 'unstable' in result.reason
-    finally:
-        spinning.clear()
-        thread.join(5)
-        executor.shutdown()
-    assert node.controller.controller_type == 'mixsyn'
+        assert node.controller.controller_type == 'mixsyn'
 
 
 def test_allocator_checks_the_mode_with_the_core(make_node):
