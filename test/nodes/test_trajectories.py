@@ -115,6 +115,8 @@ def test_a_reference_cut_off_mid_move_is_held_not_coasted(loop):
     held = float(controller(loop)[2]['held_angle_rad'])
     time.sleep(1.5)
     at_kill = angles_since(loop['truth'], killed)[0][1]
-    late = angles_since(loop['truth'], time.time_ns() - 5 * 10**8)
-    assert late and max(abs(gamma - held) for _, gamma in late) < HELD_BAND, (held, late[-5:])
+    # The last 0.5 s of samples by the plant's own stamps (a loaded machine delays them).
+    late = [gamma for _, gamma in angles_since(loop['truth'], killed)][-250:]
+    assert len(late) == 250 and max(abs(gamma - held) for gamma in late) < HELD_BAND, \
+        (held, late[-5:])
     assert abs(held - at_kill) < 0.06, (held, at_kill)

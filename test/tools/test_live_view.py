@@ -306,7 +306,12 @@ def test_forwarded_bytes_decode_to_what_the_nodes_published(loop, client):
     sub, _ = c.subscribe('/actuators/force_command')
     assert wait(lambda: len(c.messages[sub]) > 500, 10), len(c.messages[sub])
     published = {stamp_to_ns(m.header.stamp): m for m in list(seen)}
-    received = [deserialize_message(payload, JointState) for _, payload in c.messages[sub]]
+    # Compared from the probe's first sample on: the probe may discover the allocator later
+    # than live_view does (seen: 62 of 567 forwarded before the probe's first, loaded CI).
+    first = min(published)
+    received = [m for m in (deserialize_message(payload, JointState)
+                            for _, payload in c.messages[sub])
+                if stamp_to_ns(m.header.stamp) >= first]
     matched = [m for m in received if stamp_to_ns(m.header.stamp) in published]
     assert len(matched) > 0.9 * len(received), (len(matched), len(received))
     for msg in matched:
