@@ -129,6 +129,12 @@ class Diagnostics:
         return sum(self.dropped(f'/{name}') for name in names)
 
 
+def last_reports(system, names=NODES):
+    """Return 'node LEVEL: message' of every node's latest report, for a failure's message."""
+    return '; '.join(f'{name} {LEVELS.get(entry[2], entry[2])}: {entry[3]}' for name, entry in (
+        (name, system.diagnostics.latest.get(f'/{name}')) for name in names) if entry) or 'none'
+
+
 def is_level(level):
     """Return a predicate on a diagnostics entry: the level is level."""
     return lambda entry: entry[2] == level
@@ -465,6 +471,32 @@ def loop_stalls(system, start_ns, end_ns, gap_ns=STALL_GAP_NS):
     """
     stamps = sorted({stamp(msg) for msg in in_window(system['force'], start_ns, end_ns)})
     return [(b, b - a) for a, b in zip(stamps, stamps[1:]) if b - a > gap_ns]
+
+
+def unanswered_ns(system, start_ns, end_ns, settle_ns=STALL_SETTLE_NS):
+    """
+    Return how long (ns) the machine took the loop away in [start_ns, end_ns].
+
+    The plant samples every period (the median gap between answered stamps): every gap between
+    two answered stamps beyond one period is time the plant ran on its last force open loop.
+    Each stall (loop_stalls) counts with settle_ns after it for the loop to recover, as in
+    clean_errors; overlapping spans count once.  A bound on a transient in the plant's time
+    is widened by this much.
+    """
+    stamps = sorted({stamp(msg) for msg in in_window(system['force'], start_ns, end_ns)})
+    gaps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
+    if not gaps:
+        return max(0, end_ns - start_ns)
+    period = gaps[len(gaps) // 2]
+    spans = sorted((end - gap, min(end + settle_ns, end_ns))
+                   for end, gap in loop_stalls(system, start_ns, end_ns))
+    covered, reach = 0, start_ns
+    for begin, finish in spans:
+        begin = max(begin, reach)
+        if finish > begin:
+            covered, reach = covered + finish - begin, finish
+    small = sum(gap - period for gap in gaps if period * 3 // 2 < gap <= STALL_GAP_NS)
+    return covered + small
 
 
 def clean_errors(system, errors, start_ns, end_ns, settle_ns=STALL_SETTLE_NS):

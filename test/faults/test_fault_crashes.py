@@ -13,7 +13,8 @@ few mrad); after the restart, the time until the loop is closed again (the plant
 commands again: Python start-up and discovery, not the control system's doing) and from there
 until
 the tracking is back within 20 mrad for half a second, which must be within 2 s (5 s for the
-plant, which comes back as a new joint at rest at its initial angle); the controller's PID
+plant, which comes back as a new joint at rest at its initial angle) plus the time the loop
+left plant samples unanswered meanwhile (a loaded machine); the controller's PID
 integral stays held while the actuation is gone, and no actuator is latched as failed.
 
 Mid-move: the allocator killed while the joint moves at about 0.4 rad/s and kept
@@ -41,6 +42,7 @@ from fault_support import (
     in_window,
     INPUT_TIMEOUT_NS,
     is_level,
+    last_reports,
     latched_failures,
     max_pid_integral,
     ms,
@@ -57,6 +59,7 @@ from fault_support import (
     swing_bound,
     TABLE,
     tracking_errors,
+    unanswered_ns,
     wait_tracking,
     watchdog_late,
     WATCHDOG_PERIOD_NS,
@@ -71,7 +74,8 @@ WOUND_UP = 10.0  # N m: the sine needs at most 2 N m of torque; a larger integra
 # Tracking back = within 20 mrad (10 % of the amplitude) for 0.5 s, outside machine stalls:
 # the normal envelope on the loaded test machine reaches 16 mrad.
 BACK_BOUND = 20e-3
-TRACKING_BACK_NS = 2_000_000_000  # ... within 2 s of the loop closing again
+TRACKING_BACK_NS = 2_000_000_000  # ... within 2 s of the loop closing again (seen 0.9-1.4 s)
+BACK_WATCH_S = 10.0  # how long a transient past its bound is watched on
 # A restarted plant is a new joint at rest at its initial angle, up to 0.2 rad and 0.63 rad/s
 # off the running sine: the others must go safe and resume when it returns; the tracking
 # transient of such a start (seen 1.3-2.6 s) is measured against 5 s.
@@ -157,7 +161,20 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     assert wait_until(lambda: loop_closed_after(system, restarted), 60), 'the loop never closed'
     back_up = loop_closed_after(system, restarted)
     back_bound = PLANT_BACK_NS if name == 'hydraulic_plant' else TRACKING_BACK_NS
+    # The probe may discover a restarted reference generator later than the controller does:
+    # the tracking is judged from the first reference the probe has.
+    judged = max(back_up, first_output) if name == 'reference_generator' else back_up
+
+    def tracking_back():
+        end = now_ns()
+        system.caught_up(end)
+        errors, _ = clean_errors(system, tracking_errors(system, judged, end), judged, end)
+        return back_within(errors, judged, BACK_BOUND)
+    # Watched for the bound and the half second of tracking, then on while it is not back (a
+    # machine that stalls the loop stretches the transient; the bound below is widened by the
+    # stalls measured), so that a late return is told apart from none.
     time.sleep(max(0.0, (max(back_up, first_output) + back_bound + 0.6e9 - now_ns()) * 1e-9))
+    wait_until(tracking_back, BACK_WATCH_S, 0.2)
     settled = now_ns()
     system.caught_up(settled)
 
@@ -180,11 +197,9 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     # own report of how late it ran (in the report after its safe output) widens the bound.
     late = {topic: watchdog_late(system, WATCHDOG_OF[topic], killed, seen + REPORT_NS)
             if seen else 0 for topic, seen in safe_outputs_seen.items()}
-    # The probe may discover a restarted reference generator later than the controller does:
-    # the tracking is judged from the first reference the probe has.
-    judged = max(back_up, first_output) if name == 'reference_generator' else back_up
     errors, _ = clean_errors(system, tracking_errors(system, judged, settled), judged, settled)
     back = back_within(errors, judged, BACK_BOUND)
+    stalled = unanswered_ns(system, judged, back or settled)
     # The controller's PID integral while the node was dead (its diagnostics): with the
     # allocator or the plant's actuation gone, the measured torque misses the command and the
     # integral must be held (anti-windup on the applied torque), not wound up.
@@ -203,7 +218,8 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
           f'{sorted(k for k, v in errors_seen.items() if v)}; first output '
           f'{since(first_output, restarted)} and loop closed {since(back_up, restarted)} after '
           f'the restart, tracking within '
-          f'{1e3 * BACK_BOUND:.0f} mrad {since(back, judged)} after that; PID integral '
+          f'{1e3 * BACK_BOUND:.0f} mrad {since(back, judged)} after that (the loop left '
+          f'{ms(stalled):.0f} ms unanswered before, stalls settled); PID integral '
           f'while it was dead up to {outage_integral:.2f} N m; longest plant stall '
           f'{ms(plant_stall):.1f} ms; allocator latched {latched}; max error per 0.5 s after '
           f'the node was back: {", ".join(f"{1e3 * b:.0f}" for b in bins)} mrad; '
@@ -254,9 +270,11 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     assert outage_integral < WOUND_UP, \
         f'the PID integral wound up to {outage_integral:.1f} N m while {name} was dead'
     assert latched == [], f'after {name} came back the allocator latched {latched} as failed'
-    assert back is not None, 'tracking never came back'
-    assert back - judged <= back_bound, f'tracking back only {since(back, judged)} after the ' \
-        f'loop closed, not within {back_bound * 1e-9:g} s'
+    assert back is not None, f'tracking not back {ms(settled - judged):.0f} ms after the ' \
+        f'loop closed; last reports: {last_reports(system)}'
+    assert back - judged <= back_bound + stalled, f'tracking back only {since(back, judged)} ' \
+        f'after the loop closed, not within {back_bound * 1e-9:g} s + {ms(stalled):.0f} ms ' \
+        'the loop left unanswered'
     assert wait_until(lambda: system.diagnostics.all_ok(), 3 * DIAGNOSTICS_PERIOD_S), {
         n: system.diagnostics.latest[f'/{n}'][3] for n in NODES}
 
