@@ -9,6 +9,8 @@ import time
 
 from ament_index_python.packages import get_package_prefix
 
+from dualjoint_ros.tools.processes import wait_until  # noqa: F401 - the tests' one poller
+
 _DOMAINS = itertools.count()
 
 
@@ -79,17 +81,6 @@ class Processes:
     def stop_all(self):
         for process in reversed(self.started):
             self.stop(process)
-
-
-def wait_until(predicate, timeout, step=0.05):
-    """Poll predicate until it is true or timeout s pass; return its last value."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step)
-    return predicate()
 
 
 class Probe:

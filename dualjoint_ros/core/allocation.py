@@ -232,11 +232,12 @@ def allocate_with_failures(j_1, j_2, gamma, tau, failed_1, failed_2, mode='two_n
     Return (Allocation, arm_ok): ``allocate`` with both actuators, else the healthy one alone.
 
     One actuator failed: ``allocate_single`` on the other (arm_ok False near its dead centre);
-    both failed: zero forces (saturated if tau asks for torque).  This is the allocator node's
-    rule, shared with the closed-loop simulation.
+    both failed: (None, True), no force to allocate: the valves are to be centred, so the
+    pistons hold on their oil columns (zero force would let the joint go limp).  This is the
+    allocator node's rule, shared with the closed-loop simulation.
     """
     if failed_1 and failed_2:
-        return Allocation(0.0, 0.0, 0.0, tau != 0.0), True
+        return None, True
     if failed_1 or failed_2:
         force, torque, saturated, arm_ok = allocate_single(j_2 if failed_1 else j_1, tau,
                                                            force_limit)

@@ -21,7 +21,7 @@ run (``config/lockstep.yaml``), in the same order and with the same timing:
    with the commands held over [t_k-1, t_k] (fault auto-detection, latched), then
    ``allocate`` (eqs. 6, 8-10) splits the torque with the Jacobian at the same sample's fused
    gamma, or ``allocate_with_failures`` puts it all on the healthy actuator when one has failed
-   (declared by ``failed_actuator`` or detected; both failed: zero force);
+   (declared by ``failed_actuator`` or detected; both failed: no force, valves centred);
 5. hydraulic_plant: the commands, clamped to +-force_limit, are held over [t_k, t_k+1]
    (``JointPlant.advance(period)``): one sample of transport delay, as in lockstep, where the
    plant takes its next step when the answer to its latest sample arrives.  A sample the
@@ -305,8 +305,9 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
             allocation, _ = allocate_with_failures(
                 j_1, j_2, gamma_m, torque, failed[0] or declared == 0,
                 failed[1] or declared == 1, mode, force_limit, blend_weight, preload_force)
-            sent_1, sent_2 = allocation.f_1, allocation.f_2
-            force_saturated = allocation.saturated
+            centred = allocation is None  # both failed: the allocator's safe output
+            sent_1, sent_2 = (0.0, 0.0) if centred else (allocation.f_1, allocation.f_2)
+            force_saturated = not centred and allocation.saturated
             # hydraulic_plant: the command it holds, within its force limit
             force_1 = -limit if sent_1 < -limit else min(sent_1, limit)
             force_2 = -limit if sent_2 < -limit else min(sent_2, limit)

@@ -27,10 +27,12 @@ __all__ = [
     'DEFAULT_OMEGA_A',
     'DEFAULT_PD_POLE',
     'DEFAULT_PID_POLE',
+    'DT_REL_TOLERANCE',
     'JointController',
     'LEAD_STATE_TORQUE_MULTIPLE',
     'MIXSYN_DEFAULTS',
     'MIXSYN_PARAMETERS',
+    'clamp',
     'hinf_lead_parameters',
     'mixsyn_settings',
     'pd_gains',
@@ -89,7 +91,7 @@ MIXSYN_PARAMETERS = {
 MIXSYN_DEFAULTS = {name: spec[0] for name, spec in MIXSYN_PARAMETERS.items()}
 
 # Coefficients are recomputed when dt differs from the design sample period by more than this.
-_DT_REL_TOLERANCE = 0.01
+DT_REL_TOLERANCE = 0.01
 
 
 class ControllerConfigError(ConfigurationError):
@@ -335,8 +337,8 @@ class JointController:
         new_type = self._settings['controller_type']
         if new_type != previous_type or (new_type == 'mixsyn' and law is not previous_law):
             self._switch_to(new_type)
-        self._integral = _clamp(self._integral, self._torque_limit)
-        self._lead_w = _clamp(self._lead_w, self._lead_w_limit)
+        self._integral = clamp(self._integral, self._torque_limit)
+        self._lead_w = clamp(self._lead_w, self._lead_w_limit)
 
     @staticmethod
     def _mixsyn_law(settings, current):
@@ -415,10 +417,10 @@ class JointController:
     def lead_coefficients(self, dt):
         """Return (alpha, beta) of the Tustin low-pass used at this dt (design or cached)."""
         design_dt = self._design_dt
-        if abs(dt - design_dt) <= _DT_REL_TOLERANCE * design_dt:
+        if abs(dt - design_dt) <= DT_REL_TOLERANCE * design_dt:
             return self._design_alpha, self._design_beta
         cached = self._cached_dt
-        if cached is None or abs(dt - cached) > _DT_REL_TOLERANCE * cached:
+        if cached is None or abs(dt - cached) > DT_REL_TOLERANCE * cached:
             self._cached_alpha, self._cached_beta = _tustin_low_pass(self._lead_a, dt)
             self._cached_dt = dt
         return self._cached_alpha, self._cached_beta
@@ -452,13 +454,13 @@ class JointController:
             law = self._mixsyn
             feedforward = self._inertia * self._feedforward * acceleration
             torque = feedforward + law.output(error, dt)
-            excess = _clamp(torque, limit) - torque
+            excess = clamp(torque, limit) - torque
             mixsyn_state = law.next_state(error, excess, dt, limit, hold_integral)
             if not all(math.isfinite(x) for x in mixsyn_state):
                 return self._last_output
         elif kind == 'hinf':
             alpha, beta = self.lead_coefficients(dt)
-            lead_w = _clamp(alpha * lead_w + beta * (error + self._lead_e), self._lead_w_limit)
+            lead_w = clamp(alpha * lead_w + beta * (error + self._lead_e), self._lead_w_limit)
             torque = (self._inertia * self._feedforward * acceleration
                       + self._lead_g_hf * error - self._lead_g_w * lead_w)
         elif kind == 'pid':
@@ -468,7 +470,7 @@ class JointController:
             torque = self._feedback_pd(self._pd_kp, self._pd_kd, error, error_dot, acceleration)
         saturated = abs(torque) > limit
         if kind == 'pid' and not hold_integral and not (saturated and error * torque > 0.0):
-            integral = _clamp(integral + self._inertia * self._pid_ki * error * dt, limit)
+            integral = clamp(integral + self._inertia * self._pid_ki * error * dt, limit)
         if not (math.isfinite(torque) and math.isfinite(integral) and math.isfinite(lead_w)
                 and math.isfinite(error) and math.isfinite(error_dot)):
             return self._last_output
@@ -480,7 +482,7 @@ class JointController:
         self._last_error = error
         self._last_error_dot = error_dot
         self._last_acceleration = acceleration
-        self._last_output = ControlOutput(_clamp(torque, limit), error, saturated)
+        self._last_output = ControlOutput(clamp(torque, limit), error, saturated)
         return self._last_output
 
 
@@ -541,6 +543,6 @@ class AppliedTorqueMonitor:
         return self.following
 
 
-def _clamp(value, limit):
+def clamp(value, limit):
     """Return value limited to [-limit, limit]."""
     return -limit if value < -limit else (limit if value > limit else value)

@@ -1,6 +1,6 @@
-"""Input watchdog: how old the last good input is, whether it is stale, and how late it ran."""
+"""Input watchdog, lateness of periodic calls, and the lock of a loop input on one source."""
 
-__all__ = ['InputWatchdog', 'CallLateness']
+__all__ = ['InputWatchdog', 'CallLateness', 'SourceLock']
 
 
 class InputWatchdog:
@@ -55,3 +55,40 @@ class CallLateness:
         """Return the largest lateness (s) so far and start again from zero."""
         largest, self.largest_ns = self.largest_ns, 0
         return largest * 1e-9
+
+
+class SourceLock:
+    """
+    One source per loop input, told apart by the stamps: each source stamps its samples later.
+
+    A sample stamped before the last one taken comes from another source (a bag of an old run
+    played on the live graph, a stray publisher of old data): it is ignored and counted.  So is
+    one stamped more than AHEAD_NS after the clock of the node (no sample of this machine's
+    loop is; taken, it would lock the source out).  Once the source taken has been silent for
+    longer than the timeout, the next sample is taken whatever its past stamp (a restarted
+    plant), as is one after the clock went back.
+    """
+
+    AHEAD_NS = 1_000_000_000
+    __slots__ = ('last_stamp_ns', 'last_ns', 'ignored')
+
+    def __init__(self):
+        """Start with no source: the first sample is taken."""
+        self.last_stamp_ns = None
+        self.last_ns = None
+        self.ignored = 0
+
+    def admits(self, stamp_ns, now_ns, timeout_ns):
+        """Return True when the sample stamped stamp_ns arriving at now_ns is the source's."""
+        if stamp_ns > now_ns + self.AHEAD_NS:
+            return False
+        return (self.last_stamp_ns is None or stamp_ns >= self.last_stamp_ns
+                or not 0 <= now_ns - self.last_ns <= timeout_ns)
+
+    def take(self, stamp_ns, now_ns):
+        """Record an admitted sample that was good input: the source's latest."""
+        self.last_stamp_ns, self.last_ns = stamp_ns, now_ns
+
+    def ignore(self):
+        """Count a sample not admitted."""
+        self.ignored += 1

@@ -9,7 +9,7 @@ from the other laws.  ``control_law.JointController`` imports it only when mixsy
 
 import math
 
-from dualjoint_ros.core.control_law import _clamp, _DT_REL_TOLERANCE, ControllerConfigError
+from dualjoint_ros.core.control_law import clamp, ControllerConfigError, DT_REL_TOLERANCE
 
 __all__ = ['MixsynLaw', 'tustin']
 
@@ -108,10 +108,10 @@ class MixsynLaw:
 
     def coefficients(self, dt):
         """Return (Ad, Bd, Cd, Dd) for this dt (design, or recomputed and cached)."""
-        if abs(dt - self._design_dt) <= _DT_REL_TOLERANCE * self._design_dt:
+        if abs(dt - self._design_dt) <= DT_REL_TOLERANCE * self._design_dt:
             return self._design_coefficients
         cached = self._cached_dt
-        if cached is None or abs(dt - cached) > _DT_REL_TOLERANCE * cached:
+        if cached is None or abs(dt - cached) > DT_REL_TOLERANCE * cached:
             d = self.design
             self._cached_coefficients = tustin(d.a, d.b, d.c, d.d, dt)
             self._cached_dt = dt
@@ -138,7 +138,7 @@ class MixsynLaw:
         if hold_integral or deepens:
             new[i] = x[i]
         else:
-            new[i] = _clamp(new[i] * c_i, limit) / c_i
+            new[i] = clamp(new[i] * c_i, limit) / c_i
         return new
 
     def initialise(self, error, torque, dt, limit):
@@ -158,6 +158,6 @@ class MixsynLaw:
             for j, value in zip(others, steady, strict=True):
                 state[j] = value
         rest = sum(cd[j] * state[j] for j in others) + dd * error
-        state[i] = _clamp(torque - rest, limit) / cd[i]
+        state[i] = clamp(torque - rest, limit) / cd[i]
         if all(math.isfinite(x) for x in state):
             self.state = state

@@ -101,9 +101,9 @@ class ForceAllocatorNode(DualJointNode):
         self.measured_stamp_ns = None
         self.publisher = self.create_lifecycle_publisher(
             JointState, 'actuators/force_command', LOOP_QOS)
-        self.command_topic = self.subscribe(
-            JointState, 'joint/effort_command', self.on_effort).topic_name
-        self.subscribe(JointState, 'actuators/state', self.on_actuators)
+        self.command_topic = self.subscribe_one_source(
+            'joint/effort_command', self.on_effort).topic_name
+        self.subscribe_one_source('actuators/state', self.on_actuators)
         self.create_service(Trigger, '~/clear_actuator_faults', self.on_clear_faults)
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
@@ -136,6 +136,9 @@ class ForceAllocatorNode(DualJointNode):
             self.safe = False
         command = self.allocate(effort.tau, effort.gamma)
         self.cycles += 1
+        if command is None:  # both actuators failed: hold, never zero force
+            self._centre_valves(now)
+            return
         self.publish(self.publisher, force_command_to_msg, command, stamp)
 
     def on_actuators(self, msg):
@@ -179,9 +182,10 @@ class ForceAllocatorNode(DualJointNode):
         return sorted(failed)
 
     def allocate(self, tau, gamma):
-        """Return the ForceCommand for torque tau at joint angle gamma."""
+        """Return the ForceCommand for torque tau at joint angle gamma (None: both failed)."""
         command = self._allocate(tau, gamma)
-        self.sent = (command.force_1, command.force_2)
+        if command is not None:
+            self.sent = (command.force_1, command.force_2)
         return command
 
     def _allocate(self, tau, gamma):
@@ -194,6 +198,8 @@ class ForceAllocatorNode(DualJointNode):
             detected[1] or declared == 'actuator_2',
             params['mode'], params['force_limit'], params['blend_weight'],
             params['preload_force'])
+        if allocation is None:
+            return None
         self.saturations += allocation.saturated
         self.weak_arm += not arm_ok
         return ForceCommand(allocation.f_1, allocation.f_2)
@@ -227,7 +233,7 @@ class ForceAllocatorNode(DualJointNode):
             values.update({f'fault_{index + 1}': reason
                            for index, reason in enumerate(self.health.reasons) if reason})
         if len(failed_list) == 2:
-            return 'ERROR', 'both actuators failed: zero force', values
+            return 'ERROR', 'both actuators failed: safe output (valves centred)', values
         if failed_list:
             failed = failed_list[0]
             if self.weak_arm:

@@ -10,9 +10,12 @@ node keeps running.  An output the adapters refuse to build (non-finite) is coun
 
 import traceback
 
+from sensor_msgs.msg import JointState
+
 from dualjoint_ros.core.errors import InputError
+from dualjoint_ros.core.safety import SourceLock
 from dualjoint_ros.nodes.qos import LOOP_QOS
-from msg_adapters import MessageError
+from msg_adapters import is_safe_output, MessageError, stamp_to_ns
 
 __all__ = ['GuardedIO', 'LOG_THROTTLE']
 
@@ -28,6 +31,7 @@ class GuardedIO:
         self.last_drop = ''
         self.defects = 0  # exceptions other than bad input raised by a handler: bugs
         self.last_defect = ''
+        self.source_locks = {}  # resolved topic -> SourceLock of the one-source inputs
 
     def subscribe(self, msg_type, topic, handler, qos=LOOP_QOS):
         """
@@ -50,6 +54,32 @@ class GuardedIO:
             except Exception as error:  # noqa: BLE001 - a defect, reported as such
                 self.defect(topic if subscription is None else subscription.topic_name, error)
         subscription = self.create_subscription(msg_type, topic, guarded, qos)
+        return subscription
+
+    def subscribe_one_source(self, topic, handler):
+        """
+        Subscribe to a loop sample topic (JointState) keeping to one source (SourceLock).
+
+        A sample stamped before the source's latest is ignored and counted (not handled, not
+        a drop); a safe output (stamped when it was sent) passes without moving the lock.
+        The lock moves only with a sample the handler took as good input.  Under simulated
+        time every sample passes: a stamp going back is a lockstep plant restarted, a new run.
+        The publishers on the topic are checked against one per report (node_diagnostics).
+        """
+        lock = SourceLock()
+
+        def locked(msg):
+            if self.sim_time or is_safe_output(msg):
+                handler(msg)
+                return
+            stamp, now = stamp_to_ns(msg.header.stamp), self.now_ns()
+            if not lock.admits(stamp, now, int(self.params['input_timeout'] * 1e9)):
+                lock.ignore()
+                return
+            handler(msg)
+            lock.take(stamp, now)
+        subscription = self.subscribe(JointState, topic, locked)
+        self.source_locks[subscription.topic_name] = lock
         return subscription
 
     def drop(self, topic, error):

@@ -155,7 +155,7 @@ class JointControllerNode(DualJointNode):
             JointState, 'joint/effort_command', LOOP_QOS)
         self.reference_topic = self.subscribe(
             JointTrajectory, 'joint/reference', self.on_reference).topic_name
-        self.subscribe(JointState, 'joint/state', self.on_state)
+        self.subscribe_one_source('joint/state', self.on_state)
         self.create_watchdog_timer(WATCHDOG_PERIOD, self.on_watchdog)
 
     def activate_node(self):

@@ -25,6 +25,7 @@ class NodeDiagnostics:
         self.cycles = 0
         self._cycles_at_report = 0
         self._defects_at_report = 0
+        self._ignored_at_report = {}  # resolved topic -> its SourceLock's count at the last report
         self._watchdog_lateness = None  # CallLateness of the watchdog timer, if the node has one
         self._diagnostics = self.create_publisher(
             DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
@@ -41,6 +42,28 @@ class NodeDiagnostics:
         """Return (level, message, values) of the node: its own diagnostic_report."""
         return self.diagnostic_report(now_ns)
 
+    def _report_sources(self, level, message, values):
+        """
+        Add the one-source inputs to a report: ERROR while samples of another source come.
+
+        The publishers on such a topic (graph information) are listed when there is more than
+        one; that alone is no fault: a node killed with SIGKILL stays in the graph until its
+        DDS lease runs out (20 s by default) while its restarted successor publishes.
+        """
+        values['ignored_other_source'] = sum(lock.ignored for lock in self.source_locks.values())
+        for topic, lock in self.source_locks.items():
+            publishers = sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                                 for info in self.get_publishers_info_by_topic(topic)})
+            if len(publishers) > 1:
+                values[f'publishers {topic}'] = ', '.join(publishers)
+            ignored = lock.ignored - self._ignored_at_report.get(topic, 0)
+            self._ignored_at_report[topic] = lock.ignored
+            if ignored:
+                level, message = 'ERROR', (
+                    f"another source on {topic}: {ignored} samples stamped before its source's "
+                    f'latest ignored (publishers: {", ".join(publishers) or "none left"})')
+        return level, message
+
     def _publish_diagnostics(self):
         steady = self._steady_clock.now().nanoseconds
         elapsed = (steady - self._last_report_steady_ns) * 1e-9
@@ -56,6 +79,8 @@ class NodeDiagnostics:
             values['watchdog_late_max_s'] = self._watchdog_lateness.take()
         if self.defects:
             values.update(defects=self.defects, last_defect=self.last_defect)
+        if self.source_locks:
+            level, message = self._report_sources(level, message, values)
         if self.defects > self._defects_at_report:
             level, message = 'ERROR', f'defect (a bug, not bad input): {self.last_defect}'
         self._defects_at_report = self.defects

@@ -76,7 +76,7 @@ class SensorFusionNode(DualJointNode):
         self.last_stamp_ns = None
         self.last_output = None
         self.publisher = self.create_lifecycle_publisher(JointState, 'joint/state', LOOP_QOS)
-        self.subscribe(JointState, 'actuators/state', self.on_actuators)
+        self.subscribe_one_source('actuators/state', self.on_actuators)
 
     def apply_parameters(self, changed, built):
         """Take the new monitor or filter when their settings change."""

@@ -15,6 +15,17 @@ import yaml
 STOP_TIMEOUT = 10.0  # s (wall) after SIGINT before SIGKILL
 
 
+def wait_until(predicate, timeout, step=0.05):
+    """Poll predicate until it is true or timeout s pass; return its last value."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(step)
+    return predicate()
+
+
 def write_params_file(path, params, comment=''):
     """Write a --params-file YAML of {node: {name: value}} to path (a comment line first)."""
     document = {node: {'ros__parameters': values} for node, values in params.items()}

@@ -40,7 +40,7 @@ from sensor_msgs.msg import JointState
 from dualjoint_ros.core.metrics import percentile
 from dualjoint_ros.tools.benchmark.figures import SYSTEM_NODES
 from dualjoint_ros.tools.benchmark.measurement import child_environment, executable
-from dualjoint_ros.tools.processes import ProcessGroup, write_params_file
+from dualjoint_ros.tools.processes import ProcessGroup, wait_until, write_params_file
 from msg_adapters import stamp_to_ns
 
 __all__ = ['main', 'measure_rejoin', 'RejoinError']
@@ -109,16 +109,6 @@ class TruthLog:
         rclpy.try_shutdown(context=self.context)
 
 
-def _wait(predicate, timeout, step=0.005):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step)
-    return predicate()
-
-
 def running_at_ns(log_path):
     """Return the time stamp (ns) of the log line in which a node says it is running, or None."""
     try:
@@ -170,7 +160,7 @@ def measure_rejoin(node, repeats, domain_id, log_dir, profile=None, dead_s=1.0,
         for name in SYSTEM_NODES:
             group.start(name, argv[name])
         began = time.time_ns()
-        if not _wait(lambda: truth.first_pushing(began), 60.0, 0.05):
+        if not wait_until(lambda: truth.first_pushing(began), 60.0):
             raise RejoinError(f'the loop did not close within 60 s; logs in {log_dir}')
         time.sleep(settle_s)
         label = node
@@ -180,13 +170,13 @@ def measure_rejoin(node, repeats, domain_id, log_dir, profile=None, dead_s=1.0,
             killed = time.time_ns()
             os.killpg(process.pid, signal.SIGKILL)
             process.wait(5.0)
-            if not _wait(lambda: truth.idle_since(killed), 5.0):
+            if not wait_until(lambda: truth.idle_since(killed), 5.0, 0.005):
                 raise RejoinError(f'the actuators still pushed 5 s after kill -9 {node}')
             time.sleep(dead_s)
             label = f'{node}.{repeat + 1}'
             restarted = time.time_ns()
             group.start(label, argv[node])
-            back = _wait(lambda: truth.first_pushing(restarted), timeout)
+            back = wait_until(lambda: truth.first_pushing(restarted), timeout, 0.005)
             if not back:
                 raise RejoinError(f'{node} restarted but the loop did not close within '
                                   f'{timeout} s; its log: {log_dir / (label + ".log")}')

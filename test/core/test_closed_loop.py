@@ -135,15 +135,19 @@ def test_unstable_loop_is_flagged_not_raised():
     # A 0.5 Hz force loop puts a lag pole at 3.1 rad/s below the 15 rad/s crossover: the PID
     # loop is unstable and the joint runs into an end stop after about 2 s.  (Without the
     # controller's anti-windup on the applied torque, fault auto-detection declares the slow
-    # actuators failed one after the other and commands zero force; that run is flagged too,
-    # by the error bound or the end stops.)
+    # actuators failed one after the other: from the second on, the valves are centred and
+    # the joint is held, 0.06 rad from where it was at most, instead of running away.)
     slow = {'force_model': 'rate_limited', 'force_loop_options': {'bandwidth_hz': 0.5}}
     detected = simulate(SINE, 4.0, plant_options=slow, anti_windup_tolerance=1e4)
     assert [failure[1] for failure in detected.actuator_failures] == ['actuator_1', 'actuator_2']
-    for flagged in (detected, simulate(SINE, 4.0, plant_options=slow)):
-        assert flagged.diverged
-        assert ('exceeded the bound 1 rad' in flagged.divergence_reason
-                or 'end stops' in flagged.divergence_reason)
+    both_failed = detected.actuator_failures[1][0]
+    held = [gamma for t, gamma in zip(detected.time, detected.gamma) if t >= both_failed]
+    assert not detected.diverged and detected.end_time == pytest.approx(4.0)
+    assert max(held) - min(held) < 0.1
+    flagged = simulate(SINE, 4.0, plant_options=slow)
+    assert flagged.diverged
+    assert ('exceeded the bound 1 rad' in flagged.divergence_reason
+            or 'end stops' in flagged.divergence_reason)
     run = simulate(SINE, 4.0, plant_options=slow, fault_auto_detect=False)
     assert run.diverged
     assert 'end stops' in run.divergence_reason

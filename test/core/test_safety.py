@@ -1,6 +1,6 @@
 """The input watchdog and the lateness of the watchdog's own periodic call."""
 
-from dualjoint_ros.core.safety import CallLateness, InputWatchdog
+from dualjoint_ros.core.safety import CallLateness, InputWatchdog, SourceLock
 
 MS = 1_000_000
 
@@ -35,3 +35,21 @@ def test_a_clock_going_back_is_no_lateness():
     lateness.called(2 * MS)  # a lockstep plant restarted: simulated time jumps back
     lateness.called(12 * MS)
     assert lateness.take() == 0.0
+
+
+def test_source_lock_keeps_to_later_stamps_until_its_source_falls_silent():
+    lock, timeout = SourceLock(), 50_000_000
+    assert lock.admits(1_000, 0, timeout)  # no source yet: the first sample is taken
+    lock.take(1_000, 0)
+    assert lock.admits(1_000, 1_000_000, timeout)  # the same sample again (a re-send)
+    assert lock.admits(3_000, 2_000_000, timeout)
+    lock.take(3_000, 2_000_000)
+    assert not lock.admits(2_999, 3_000_000, timeout)  # older than the source's latest
+    lock.ignore()
+    assert lock.ignored == 1
+    assert not lock.admits(0, 2_000_000 + timeout, timeout)  # silent for exactly the timeout
+    assert lock.admits(0, 2_000_001 + timeout, timeout)  # silent for longer: a new source
+    assert lock.admits(0, 1_999_999, timeout)  # the clock went back
+    ahead = 2_000_001 + timeout + SourceLock.AHEAD_NS
+    assert not lock.admits(ahead + 1, 2_000_001 + timeout, timeout)  # stamped too far ahead
+    assert lock.admits(ahead, 2_000_001 + timeout, timeout)

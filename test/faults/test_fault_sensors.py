@@ -75,7 +75,8 @@ FAST = 0.5  # rad/s: inject while |gamma_dot| exceeds this (peak 0.2 * 2 pi * 0.
 # for the timing noise of a loaded 2-core machine (baseline RMS 1-6 mrad, max 3-16 mrad
 # measured there) and still fail every wrong outcome: a fusion that kept the biased sensor is
 # 49 mrad off whenever it selects it, one that kept the noisy sensor feeds 120 mrad of noise
-# into the loop, one that went to ERROR lets the joint coast away.
+# into the loop, one that went to ERROR lets the joint coast away.  On a machine loaded more
+# than that, twice what the same loop did in the sine period before the fault is the bound.
 RMS_BOUND = 15e-3
 MAX_BOUND = 50e-3
 MIN_CLEAN = 50  # samples outside stalls needed for a verdict on the tracking
@@ -278,6 +279,12 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
         system, tracking_errors(system, detected or request, window_end),
         detected or request, window_end)
     rms, peak = error_stats(errors)
+    # The same machine's timing noise just before the fault: one sine period, outside stalls.
+    before, _ = clean_errors(system, tracking_errors(system, request - PERIOD_NS, request),
+                             request - PERIOD_NS, request)
+    rms_before, peak_before = error_stats(before)
+    rms_bound = max(RMS_BOUND, 2 * rms_before)
+    max_bound = max(MAX_BOUND, 2 * peak_before)
 
     time.sleep(0.6)  # 50 samples and more
     settled = now_ns()
@@ -318,7 +325,7 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
              if wrong else ''))
     TABLE.add(f'sensor {sensor} {mode}' + (f' {magnitude:g}' if magnitude else '')
               + ('' if when == 'moving' else f' ({when})'),
-              alive and detected is not None and recovered is not None and rms <= RMS_BOUND,
+              alive and detected is not None and recovered is not None and rms <= rms_bound,
               None, ms(recovered - clear) if recovered else 'never', lost,
               'fusion ERROR, healthy sensor blamed too; loop safe, joint held' if misblamed
               else f'healthy rho_{healthy} blamed, joint follows the faulty sensor' if wrong
@@ -340,8 +347,8 @@ def test_single_sensor_fault_detected_tracked_through_and_recovered(
         assert report is not None, [e[3] for e in system.diagnostics.history
                                     if e[1] == FUSION][-3:]
     if len(errors) >= MIN_CLEAN:  # else the machine stalled through the window: no verdict
-        assert rms <= RMS_BOUND, f'RMS {1e3 * rms:.2f} mrad'
-        assert peak <= MAX_BOUND, f'max {1e3 * peak:.2f} mrad'
+        assert rms <= rms_bound, f'RMS {1e3 * rms:.2f} mrad (before: {1e3 * rms_before:.2f})'
+        assert peak <= max_bound, f'max {1e3 * peak:.2f} mrad (before: {1e3 * peak_before:.2f})'
     assert recovered is not None, 'fusion never trusted the cleared sensor again'
     assert cleared is not None, 'the cleared sensor never read its true length again'
     # Hysteresis: exactly recover_samples agreeing samples, counted by the fusion itself from

@@ -9,8 +9,11 @@ hypothesis example is a batch of messages and timer runs on a fresh node (so a f
 exactly).  For every message: no exception escapes; nothing non-finite is published, and what
 goes out on a loop topic is accepted by its consumer's adapter; a message the adapters refuse
 (the expectation comes from calling the adapter on it) is dropped and counted exactly once and
+answered by nothing, unless a one-source loop input takes it for another source's sample
+(stamped before the source's latest): then it is counted once as ignored, never as a drop, and
 answered by nothing; a plausible message (every number within 1e6) is never dropped.  After
-every batch a valid message must still be processed and answered.
+every batch a valid message (stamped as the source's next) must still be processed and
+answered.
 
 Parameters: every parameter of every node, set to a wrong type, out of its range, non-finite
 or not one of its choices, is refused with a reason and keeps its value.  Hypothesis runs
@@ -376,11 +379,17 @@ class Harness:
         kind = TOPICS[topic]
         refuse = refused(kind, msg)
         on_topic, total, start = self.drops(topic), self.drops(), len(self.sent)
+        lock = self.node.source_locks.get(topic)
+        ignored = lock.ignored if lock else 0
         self.callbacks[topic](msg)
         added_on_topic, added = self.drops(topic) - on_topic, self.drops() - total
         assert self.node.defects == 0, (topic, msg, self.node.last_defect)  # bad input: drops
         dropped = self.node.dropped
         self.delivered += 1
+        if lock is not None and lock.ignored > ignored:  # stamped as another source's sample
+            assert lock.ignored == ignored + 1 and added == 0, (topic, msg, dict(dropped))
+            assert self.sent[start:] == [], f'an ignored {topic} sample was answered'
+            return
         if refuse:
             self.refusals += 1
             assert (added_on_topic, added) == (1, 1), (topic, msg, dict(dropped))
@@ -392,6 +401,12 @@ class Harness:
                 assert self.sent[start:] == [], 'a refused trajectory was answered'
             elif plausible(kind, msg):
                 assert added == 0, (topic, msg, self.node.last_drop)
+
+    def source_stamp(self, topic, after_ns):
+        """Return a stamp >= after_ns that a one-source topic takes as its source's next."""
+        lock = self.node.source_locks.get(topic)
+        latest = lock.last_stamp_ns if lock and lock.last_stamp_ns is not None else 0
+        return max(after_ns, latest)
 
     def drops(self, topic=None):
         """Return the node's drop count, of one topic (given relative or resolved) or all."""
@@ -529,7 +544,7 @@ def fusion_answers(harness):
     node = harness.node
     rho_1, rho_2 = GEOMETRY.lengths(0.6)
     for attempt in range(node.params['fault.recover_samples'] + 2):
-        stamp = node.now_ns() + attempt
+        stamp = harness.source_stamp('/actuators/state', node.now_ns()) + attempt
         start = len(harness.sent)
         harness.deliver('/actuators/state', actuator_reading_to_msg(
             ActuatorReading(rho_1, rho_2, 0.0, 0.0, 10.0, -10.0), stamp))
@@ -551,14 +566,15 @@ def controller_answers(harness):
     """Check a valid reference and joint/state give a non-safe effort with that stamp."""
     node = harness.node
     now = node.now_ns() or 10 * NS  # under use_sim_time without /clock, now is 0
+    stamp = harness.source_stamp('/joint/state', now + 1_000_000)
     harness.deliver('/joint/reference', reference_to_msg(ReferencePreview(
-        now, (0, 2_000_000), (ReferencePoint(0.5, 0.0, 0.0), ReferencePoint(0.5, 0.0, 0.0)))))
+        stamp - 1_000_000, (0, 2_000_000),
+        (ReferencePoint(0.5, 0.0, 0.0), ReferencePoint(0.5, 0.0, 0.0)))))
     start = len(harness.sent)
-    harness.deliver('/joint/state', joint_reading_to_msg(JointReading(0.4, 0.0, 0.0),
-                                                          now + 1_000_000))
+    harness.deliver('/joint/state', joint_reading_to_msg(JointReading(0.4, 0.0, 0.0), stamp))
     efforts = harness.published('/joint/effort_command', start)
     assert len(efforts) == 1 and not is_safe_output(efforts[0])
-    assert stamp_to_ns(efforts[0].header.stamp) == now + 1_000_000
+    assert stamp_to_ns(efforts[0].header.stamp) == stamp
 
 
 def controller_recent(node):
@@ -581,8 +597,7 @@ def test_controller_state_and_reference_fuzzed(harness_of, controller_type, sim_
 
 def allocator_answers(harness):
     """Check an effort command gives a force command with its stamp."""
-    node = harness.node
-    stamp = node.now_ns()
+    stamp = harness.source_stamp('/joint/effort_command', harness.node.now_ns())
     start = len(harness.sent)
     harness.deliver('/joint/effort_command', effort_to_msg(EffortCommand(2.0, 0.6), stamp))
     forces = harness.published('/actuators/force_command', start)
@@ -590,7 +605,8 @@ def allocator_answers(harness):
     assert stamp_to_ns(forces[0].header.stamp) == stamp
     if '/actuators/state' in harness.callbacks:
         harness.deliver('/actuators/state', actuator_reading_to_msg(
-            ActuatorReading(*GEOMETRY.lengths(0.6), 0.0, 0.0, 0.0, 0.0), stamp))
+            ActuatorReading(*GEOMETRY.lengths(0.6), 0.0, 0.0, 0.0, 0.0),
+            harness.source_stamp('/actuators/state', stamp)))
 
 
 def allocator_recent(node):

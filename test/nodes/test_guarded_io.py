@@ -62,3 +62,26 @@ def test_a_bug_in_a_handler_is_a_defect_reported_on_diagnostics(make_node):
     callback(_sample(node))  # the node goes on
     assert node.cycles == 2 and node.defects == 1
     assert _diagnostics(node).level != b'\x02'  # ERROR only while defects keep coming
+
+
+def test_a_loop_input_keeps_to_one_source_and_names_the_publishers(make_node):
+    """Samples stamped before the source's latest are ignored, counted and reported as ERROR."""
+    node = make_node(SensorFusionNode)
+    callback = _callback(node, '/actuators/state')
+    first = _sample(node)
+    callback(first)
+    assert node.cycles == 1
+    callback(first)  # a re-send of the latest sample is the source's
+    old = _sample(node)
+    old.header.stamp.sec -= 60  # a bag of a run a minute ago played on the live graph
+    for _ in range(3):
+        callback(old)
+    assert node.cycles == 1 and node.source_locks['/actuators/state'].ignored == 3
+    assert node.dropped == {}  # no bad input: another source's good samples
+    status = _diagnostics(node)
+    values = {kv.key: kv.value for kv in status.values}
+    assert status.level == b'\x02' and 'another source on /actuators/state' in status.message
+    assert '3 samples' in status.message and values['ignored_other_source'] == '3'
+    callback(_sample(node))
+    assert node.cycles == 2
+    assert 'another source' not in _diagnostics(node).message  # ERROR while they keep coming

@@ -234,6 +234,20 @@ def test_allocator_refuses_an_implausible_torque_but_saturates_one_just_beyond_t
     assert node.saturations == 1
 
 
+def test_allocator_centres_the_valves_when_both_actuators_have_failed(make_node):
+    """No actuator left to allocate to: the safe output (valves centred), never zero force."""
+    node = make_node(ForceAllocatorNode, failed_actuator='actuator_1')
+    forces = Recorder(node.publisher)
+    node.health.failed[1] = True  # actuator 2 detected as failed on top of the declared one
+    on_effort = guarded(node, '/joint/effort_command')
+    stamp = node.now_ns()
+    on_effort(effort_to_msg(EffortCommand(5.0, 0.6), stamp))
+    (sent_stamp, _, sent, safe), = forces.sent
+    assert safe and sent == [0.0, 0.0] and sent_stamp >= stamp
+    level, message, _ = node.diagnostic_report(node.now_ns())
+    assert level == 'ERROR' and 'valves centred' in message
+
+
 def lockstep_run(geometry, samples=20, period_ns=2_000_000):
     """Return actuators/state messages of a joint moving at 0.5 rad/s from 0.7 rad."""
     messages = []

@@ -136,11 +136,16 @@ def test_invalid_parameter_is_refused_with_its_reason_and_the_node_keeps_running
     assert all(process.poll() is None for process in system['nodes'].values())
 
 
+BAD = 'malformed_by_the_test'  # header.frame_id of the test's own malformed messages
+
+
 def _bad_joint_states():
-    def state(names, position=(), velocity=(), effort=(), stamp=1):
+    """Malformed samples stamped now (a loop input ignores older stamps as another source)."""
+    def state(names, position=(), velocity=(), effort=(), stamp=None):
         msg = JointState(name=list(names), position=list(position), velocity=list(velocity),
                          effort=list(effort))
-        msg.header.stamp.sec = stamp
+        msg.header.stamp.sec = int(time.time()) + 1 if stamp is None else stamp
+        msg.header.frame_id = BAD
         return msg
     return [
         ('actuators/state', state(['actuator_1', 'actuator_2'], [0.2, 0.21], [math.nan, 0.0],
@@ -185,7 +190,7 @@ def test_malformed_messages_are_dropped_counted_and_survived(system):
         name: dropped(name) for name in NODES}
     assert all(process.poll() is None for process in system['nodes'].values())
     for topic, received in outputs.items():
-        published_by_nodes = [msg for msg in received if msg.header.stamp.sec > 1]  # not ours
+        published_by_nodes = [msg for msg in received if msg.header.frame_id != BAD]
         assert published_by_nodes, topic
         for msg in published_by_nodes:
             assert all(math.isfinite(v) for v in (*msg.position, *msg.velocity, *msg.effort))

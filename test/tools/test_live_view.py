@@ -398,7 +398,8 @@ def test_actuator_colour_shows_a_declared_actuator_failure(loop, client):
     try:
         def red():
             scene = _scene(c, sub, channel)
-            return scene and scene[1]['actuator_2']['cylinders'][0]['color']['r'] == \
+            actuator = scene and scene[1].get('actuator_2')  # only the base before joint/state
+            return actuator and actuator['cylinders'][0]['color']['r'] == \
                 pytest.approx(COLORS['actuator_fault'][0]) and scene
         scene = wait(red, 10)
         assert scene
