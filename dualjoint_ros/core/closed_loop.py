@@ -1,8 +1,9 @@
 """
-In-process closed-loop simulation: the core objects the nodes chain, sample for sample.
+In-process closed-loop simulation: the stages the nodes chain, sample for sample.
 
 ``simulate`` runs, in one process and without ROS, exactly what the five nodes do in a lockstep
-run (``config/lockstep.yaml``), in the same order and with the same timing:
+run (``config/lockstep.yaml``), in the same order and with the same timing, with the nodes'
+own per-sample stages (``loop_stages``: FusionStage, ControlStage, AllocationStage):
 
 1. hydraulic_plant: ``JointPlant`` starts at rest at ``initial_angle`` and first advances one
    period with no command (its watchdog centres the valves until a command arrives: the
@@ -42,7 +43,7 @@ from dataclasses import dataclass, field
 import math
 
 from dualjoint_ros.core.actuator_health import ActuatorHealthMonitor
-from dualjoint_ros.core.allocation import allocate, allocate_with_failures
+from dualjoint_ros.core.allocation import allocate
 from dualjoint_ros.core.control_law import (
     AppliedTorqueMonitor,
     DEFAULT_OMEGA_A,
@@ -52,20 +53,26 @@ from dualjoint_ros.core.control_law import (
 )
 from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.geometry import Geometry
+from dualjoint_ros.core.loop_stages import (
+    AllocationSettings,
+    AllocationStage,
+    ControlStage,
+    FAILED_ACTUATOR_CHOICES,
+    FusionStage,
+)
 from dualjoint_ros.core.metrics import rms, tracking_summary
 from dualjoint_ros.core.plant import JointPlant
 from dualjoint_ros.core.sensing import (
     DEFAULT_VELOCITY_CUTOFF_HZ,
     DEFAULT_VELOCITY_METHOD,
     FilteredDifference,
-    fused_velocity,
     SensorFaultMonitor,
     VELOCITY_METHODS,
 )
+from dualjoint_ros.core.signals import ActuatorReading, ReferencePoint
 from dualjoint_ros.core.validation import positive_number
 
 __all__ = [
-    'FAILED_ACTUATOR_CHOICES',
     'ClosedLoopError',
     'ClosedLoopRun',
     'DEFAULT_ERROR_BOUND',
@@ -76,9 +83,6 @@ DEFAULT_ERROR_BOUND = 1.0
 """|gamma_des - gamma| (rad) beyond which a run counts as divergent and stops."""
 
 """m/rad: below it one actuator's rate says nothing about gamma_dot (as sensor_fusion)."""
-
-FAILED_ACTUATOR_CHOICES = ('none', 'actuator_1', 'actuator_2')
-"""Values of ``failed_actuator``, as the force_allocator parameter."""
 
 # Plant settings simulate() sets itself; plant_options must not repeat them.
 _OWN_PLANT_SETTINGS = ('geometry', 'inertia', 'initial_angle', 'seed')
@@ -231,14 +235,17 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
         controller_type=controller_type, inertia_estimate=inertia_estimate, pd_pole=pd_pole,
         pid_pole=pid_pole, omega_a=omega_a, acceleration_feedforward=acceleration_feedforward,
         torque_limit=torque_limit, sample_period=period, **dict(mixsyn_options or {}))
-    applied = AppliedTorqueMonitor(anti_windup_tolerance)
+    control = ControlStage(controller, AppliedTorqueMonitor(anti_windup_tolerance), period)
     j_mid = geometry.jacobian(0.5 * geometry.psi)
     allocate(j_mid[0], j_mid[1], 0.5 * geometry.psi, 0.0, mode, force_limit, blend_weight,
              preload_force)  # validates the allocation settings, as force_allocator does
-    health = ActuatorHealthMonitor(**dict(health_options or {}))
-    declared = FAILED_ACTUATOR_CHOICES.index(failed_actuator) - 1  # -1: none
-    monitor = SensorFaultMonitor()
-    difference = FilteredDifference(velocity_cutoff_hz)
+    allocation = AllocationStage(
+        geometry, ActuatorHealthMonitor(**dict(health_options or {})),
+        AllocationSettings(mode, force_limit, blend_weight, preload_force,
+                           FAILED_ACTUATOR_CHOICES.index(failed_actuator) - 1,
+                           fault_auto_detect))
+    fusion = FusionStage(geometry, SensorFaultMonitor(), FilteredDifference(velocity_cutoff_hz),
+                         velocity_method)
     plant = _plant(geometry, inertia, initial_angle, seed, force_limit, plant_options)
     lower, upper = plant.end_stops
     settings = {
@@ -250,64 +257,45 @@ def simulate(reference, duration, *, period=0.002, inertia=0.71, inertia_estimat
     run = ClosedLoopRun(period=period, force_limit=float(force_limit), settings=settings)
 
     count = int(math.floor(duration / period + 1e-9))
-    step, update, jacobian = controller.step, monitor.update, geometry.jacobian
-    advance, filtered = plant.advance, difference.update
+    advance, detected = plant.advance, allocation.health.failed
     limit = float(force_limit)
     sample = advance(0.0, 0.0, period, True)  # the first period: no command, valves centred
-    last_fusion_ns = last_control_ns = None
-    sent_1 = sent_2 = 0.0  # the allocator's last commands: held over [t_k-1, t_k]
-    failed = [False, False]
     for k in range(1, count + 1):
         stamp = k * period_ns
         t = stamp * 1e-9
         gamma_des, gamma_dot_des, gamma_ddot_des = sample_reference(t)
         gamma_true = sample.gamma
         error = gamma_des - gamma_true
+        reading = ActuatorReading(sample.measured_rho_1, sample.measured_rho_2,
+                                  sample.measured_rho_1_dot, sample.measured_rho_2_dot,
+                                  sample.measured_force_1, sample.measured_force_2)
         # force_allocator, on actuators/state: measured forces against the commands
-        if fault_auto_detect and k > 1:
-            detected = health.update((sent_1, sent_2),
-                                     (sample.measured_force_1, sample.measured_force_2),
-                                     period_ns * 1e-9)
-            for index in (0, 1):
-                if detected[index] and not failed[index]:
-                    failed[index] = True
-                    run.actuator_failures.append(
-                        (t, f'actuator_{index + 1}', health.reasons[index]))
+        if k > 1:
+            was = tuple(detected)
+            allocation.measure((reading.force_1, reading.force_2), period_ns * 1e-9)
+            run.actuator_failures += [(t, f'actuator_{index + 1}',
+                                       allocation.health.reasons[index])
+                                      for index in (0, 1) if detected[index] and not was[index]]
         # sensor_fusion
-        fusion_dt = 0.0 if last_fusion_ns is None else (stamp - last_fusion_ns) * 1e-9
-        last_fusion_ns = stamp
-        result = update(sample.measured_rho_1, sample.measured_rho_2, geometry,
-                        sample.measured_rho_1_dot, sample.measured_rho_2_dot, fusion_dt)
-        gamma_m = result.gamma
-        centred = gamma_m is None
-        if centred:  # no joint/state: the plant's watchdog centres the valves
+        joint = fusion.step(stamp, reading)
+        if joint is None:  # no joint/state: the plant's watchdog centres the valves
+            centred = True
             run.fusion_errors += 1
-            gamma_dot_m = None
+            gamma_m = gamma_dot_m = None
             torque, torque_saturated = 0.0, False
             force_1 = force_2 = 0.0
             force_saturated = False
         else:
-            j_1, j_2 = jacobian(gamma_m)
-            gamma_dot_m = fused_velocity(
-                result, j_1, j_2, sample.measured_rho_1_dot, sample.measured_rho_2_dot,
-                filtered(gamma_m, fusion_dt), velocity_method)
+            gamma_m, gamma_dot_m = joint.gamma, joint.gamma_dot
             # joint_controller
-            control_dt = period if last_control_ns is None else (
-                (stamp - last_control_ns) * 1e-9)
-            last_control_ns = stamp
-            following = applied.update(
-                controller.last_output.torque,
-                j_1 * sample.measured_force_1 + j_2 * sample.measured_force_2, control_dt)
-            output = step(gamma_des, gamma_dot_des, gamma_ddot_des, gamma_m, gamma_dot_m,
-                          control_dt, not following)
+            output = control.step(
+                stamp, ReferencePoint(gamma_des, gamma_dot_des, gamma_ddot_des), joint)
             torque, torque_saturated = output.torque, output.saturated
-            # force_allocator, on the effort command
-            allocation, _ = allocate_with_failures(
-                j_1, j_2, gamma_m, torque, failed[0] or declared == 0,
-                failed[1] or declared == 1, mode, force_limit, blend_weight, preload_force)
-            centred = allocation is None  # both failed: the allocator's safe output
-            sent_1, sent_2 = (0.0, 0.0) if centred else (allocation.f_1, allocation.f_2)
-            force_saturated = not centred and allocation.saturated
+            # force_allocator, on the effort command (None: both failed, valves centred)
+            command = allocation.step(torque, gamma_m)
+            centred = command is None
+            sent_1, sent_2 = allocation.sent
+            force_saturated = allocation.saturated
             # hydraulic_plant: the command it holds, within its force limit
             force_1 = -limit if sent_1 < -limit else min(sent_1, limit)
             force_2 = -limit if sent_2 < -limit else min(sent_2, limit)

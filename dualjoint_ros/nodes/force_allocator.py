@@ -23,7 +23,12 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from dualjoint_ros.core.actuator_health import ActuatorHealthMonitor
-from dualjoint_ros.core.allocation import allocate, allocate_with_failures, MODES
+from dualjoint_ros.core.allocation import allocate, MODES
+from dualjoint_ros.core.loop_stages import (
+    AllocationSettings,
+    AllocationStage,
+    FAILED_ACTUATOR_CHOICES,
+)
 from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.signals import ForceCommand
 from dualjoint_ros.nodes.base import DualJointNode
@@ -39,7 +44,6 @@ from msg_adapters import (
 )
 
 WATCHDOG_PERIOD = 0.01  # s
-FAILED_ACTUATOR_CHOICES = ('none', 'actuator_1', 'actuator_2')
 
 
 def _health(params):
@@ -47,6 +51,13 @@ def _health(params):
     return ActuatorHealthMonitor(
         params['fault.force_tolerance'], params['fault.relative_tolerance'],
         params['fault.detect_samples'])
+
+
+def _settings(params):
+    """Return the AllocationSettings of the allocation and fault parameters."""
+    return AllocationSettings(
+        params['mode'], params['force_limit'], params['blend_weight'], params['preload_force'],
+        FAILED_ACTUATOR_CHOICES.index(params['failed_actuator']) - 1, params['fault.auto_detect'])
 
 
 class ForceAllocatorNode(DualJointNode):
@@ -92,11 +103,9 @@ class ForceAllocatorNode(DualJointNode):
 
     def configure_node(self, built):
         """Take the geometry and monitor, then the publisher, the two inputs and the watchdog."""
-        self.geometry, self.health = built
+        geometry, health = built
+        self.stage = AllocationStage(geometry, health, _settings(self.params))
         self.command_input = self.make_watchdog()
-        self.saturations = 0
-        self.weak_arm = 0
-        self.sent = (0.0, 0.0)  # the last forces sent: held by the plant until its next sample
         self.safe = True  # valves centred (watchdog or a safe effort command) until an allocation
         self.measured_stamp_ns = None
         self.publisher = self.create_lifecycle_publisher(
@@ -114,7 +123,8 @@ class ForceAllocatorNode(DualJointNode):
     def apply_parameters(self, changed, built):
         """Allocation settings are read at every sample; a tuned fault monitor is the new one."""
         if any(name.startswith('fault.') and name != 'fault.auto_detect' for name in changed):
-            self.health = built[1]
+            self.stage.health = built[1]
+        self.stage.settings = _settings(self.params)
         self.command_input.set_timeout(self.params['input_timeout'])
 
     def on_effort(self, msg):
@@ -132,9 +142,9 @@ class ForceAllocatorNode(DualJointNode):
             return
         self.command_input.arrived(now)
         if self.safe:  # the commands restart: the force loops take a step from rest
-            self.health.restart()
+            self.stage.health.restart()
             self.safe = False
-        command = self.allocate(effort.tau, effort.gamma)
+        command = self.stage.step(effort.tau, effort.gamma)
         self.cycles += 1
         if command is None:  # both actuators failed: hold, never zero force
             self._centre_valves(now)
@@ -153,18 +163,17 @@ class ForceAllocatorNode(DualJointNode):
         stamp = stamp_to_ns(msg.header.stamp)
         reading = actuator_reading_from_msg(msg)
         if self.simulated_time_went_back(stamp, self.measured_stamp_ns):
-            self.health.clear()
+            self.stage.health.clear()
             self.measured_stamp_ns = None
-        if (self.measured_stamp_ns is not None and self.params['fault.auto_detect']
-                and not self.safe):
-            self.health.update(self.sent, (reading.force_1, reading.force_2),
+        if self.measured_stamp_ns is not None and not self.safe:
+            self.stage.measure((reading.force_1, reading.force_2),
                                (stamp - self.measured_stamp_ns) * 1e-9)
         self.measured_stamp_ns = stamp
 
     def on_clear_faults(self, request, response):
         """Trust both actuators again (~/clear_actuator_faults)."""
         was = self.detected_failures()
-        self.health.clear()
+        self.stage.health.clear()
         response.success = True
         response.message = f'cleared {", ".join(was) if was else "nothing (no latched fault)"}'
         self.get_logger().info(response.message)
@@ -172,7 +181,7 @@ class ForceAllocatorNode(DualJointNode):
 
     def detected_failures(self):
         """Return the names of the actuators the monitor has declared failed."""
-        return [f'actuator_{index + 1}' for index in (0, 1) if self.health.failed[index]]
+        return [f'actuator_{index + 1}' for index in (0, 1) if self.stage.health.failed[index]]
 
     def failed_actuators(self):
         """Return the failed actuators: declared by parameter or detected."""
@@ -180,29 +189,6 @@ class ForceAllocatorNode(DualJointNode):
         if self.params['failed_actuator'] != 'none':
             failed.add(self.params['failed_actuator'])
         return sorted(failed)
-
-    def allocate(self, tau, gamma):
-        """Return the ForceCommand for torque tau at joint angle gamma (None: both failed)."""
-        command = self._allocate(tau, gamma)
-        if command is not None:
-            self.sent = (command.force_1, command.force_2)
-        return command
-
-    def _allocate(self, tau, gamma):
-        params = self.params
-        j_1, j_2 = self.geometry.jacobian(gamma)
-        detected = self.health.failed if params['fault.auto_detect'] else (False, False)
-        declared = params['failed_actuator']
-        allocation, arm_ok = allocate_with_failures(
-            j_1, j_2, gamma, tau, detected[0] or declared == 'actuator_1',
-            detected[1] or declared == 'actuator_2',
-            params['mode'], params['force_limit'], params['blend_weight'],
-            params['preload_force'])
-        if allocation is None:
-            return None
-        self.saturations += allocation.saturated
-        self.weak_arm += not arm_ok
-        return ForceCommand(allocation.f_1, allocation.f_2)
 
     def on_watchdog(self):
         """Send the safe output (valves centred) while the effort command is stale."""
@@ -212,7 +198,7 @@ class ForceAllocatorNode(DualJointNode):
 
     def _centre_valves(self, now_ns):
         """Publish the safe output: the plant centres its valves and holds (no force sent)."""
-        self.sent = (0.0, 0.0)  # what the fault monitor compares with: no commanded force
+        self.stage.hold()
         self.safe = True
         if now_ns:  # under use_sim_time and before the first /clock, there is no time to stamp
             self.publish(self.publisher, force_command_to_msg, ForceCommand(0.0, 0.0), now_ns,
@@ -220,7 +206,7 @@ class ForceAllocatorNode(DualJointNode):
 
     def diagnostic_report(self, now_ns):
         """Report saturation counts, the moment-arm warning and the input ages."""
-        values = {'mode': self.params['mode'], 'saturation_count': self.saturations,
+        values = {'mode': self.params['mode'], 'saturation_count': self.stage.saturations,
                   'failed_actuator': self.params['failed_actuator']}
         age = self.command_input.age(now_ns)
         values['command_input_age_s'] = 'never' if age is None else age
@@ -231,14 +217,14 @@ class ForceAllocatorNode(DualJointNode):
         if failed_list:
             values['failed_actuators'] = ', '.join(failed_list)
             values.update({f'fault_{index + 1}': reason
-                           for index, reason in enumerate(self.health.reasons) if reason})
+                           for index, reason in enumerate(self.stage.health.reasons) if reason})
         if len(failed_list) == 2:
             return 'ERROR', 'both actuators failed: safe output (valves centred)', values
         if failed_list:
             failed = failed_list[0]
-            if self.weak_arm:
-                values['weak_moment_arm_samples'] = self.weak_arm
-                self.weak_arm = 0
+            if self.stage.weak_arm:
+                values['weak_moment_arm_samples'] = self.stage.weak_arm
+                self.stage.weak_arm = 0
                 return 'ERROR', (f'{failed} failed and the healthy actuator is near its dead '
                                  'centre: torque cannot be delivered'), values
             return 'WARN', f'{failed} failed: all torque on the other actuator', values

@@ -35,6 +35,7 @@ from dualjoint_ros.core.control_law import (
     JointController,
     MIXSYN_PARAMETERS,
 )
+from dualjoint_ros.core.loop_stages import ControlStage
 from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.reference_track import (
     ReferenceTrack,
@@ -135,8 +136,8 @@ class JointControllerNode(DualJointNode):
 
     def configure_node(self, built):
         """Take the controller, then the effort publisher, the two inputs and the watchdog."""
-        self.controller, self.applied, limits = built
-        self.held_samples = 0
+        self.controller, applied, limits = built
+        self.stage = ControlStage(self.controller, applied, NOMINAL_PERIOD)
         self.state_input = self.make_watchdog()
         self.track = ReferenceTrack(limits)
         self.reference_received_ns = None
@@ -145,7 +146,6 @@ class JointControllerNode(DualJointNode):
         self.last_reading = None  # the last JointReading answered: a new trajectory's start
         self.final_error = None  # error at the first held sample of the latest trajectory
         self.waiting = None  # lockstep: (stamp, reading) of a sample awaiting its reference
-        self.last_stamp_ns = None
         self.safe = True
         self.last_error = 0.0
         self.error_square_sum = 0.0
@@ -176,7 +176,7 @@ class JointControllerNode(DualJointNode):
         settings = {SETTINGS[name]: self.params[name] for name in changed if name in SETTINGS}
         if settings:
             self.controller.configure(**settings)
-        self.applied.tolerance = self.params['anti_windup.torque_tolerance']
+        self.stage.applied.tolerance = self.params['anti_windup.torque_tolerance']
         self.state_input.set_timeout(self.params['input_timeout'])
         self.track.limits = built[2]  # for the trajectories to come
 
@@ -212,7 +212,7 @@ class JointControllerNode(DualJointNode):
         stamp = stamp_to_ns(msg.header.stamp)
         reading = joint_reading_from_msg(msg)
         self.state_input.arrived(self.now_ns())
-        if self.simulated_time_went_back(stamp, self.last_stamp_ns):
+        if self.simulated_time_went_back(stamp, self.stage.last_stamp_ns):
             self._restart_from(stamp)
         if self.sim_time and not self.track.covers(stamp):
             self.waiting = (stamp, reading)
@@ -231,22 +231,13 @@ class JointControllerNode(DualJointNode):
         self.track.forget_after(stamp)
 
     def answer(self, stamp, reading):
-        """Run the control law for one sample and publish its torque with the sample's stamp."""
-        if self.safe:
-            self.controller.reset()
-            self.applied.reset()
+        """Run the control stage for one sample and publish its torque with the sample's stamp."""
+        if self.safe:  # bumpless from the measured state
+            self.stage.reset()
             self.safe = False
-            self.last_stamp_ns = None
-        dt = NOMINAL_PERIOD if self.last_stamp_ns is None else (stamp - self.last_stamp_ns) * 1e-9
-        self.last_stamp_ns = stamp
-        following = self.applied.update(self.controller.last_output.torque, reading.torque, dt)
-        self.held_samples += not following
         if self.track.current is None:  # no reference yet: hold where the joint is
             self.track.hold(reading.gamma, stamp)
-        reference = self.track.sample(stamp)
-        output = self.controller.step(
-            reference.position, reference.velocity, reference.acceleration,
-            reading.gamma, reading.gamma_dot, dt, not following)
+        output = self.stage.step(stamp, self.track.sample(stamp), reading)
         self.cycles += 1
         self.last_error = output.error
         self.error_square_sum += output.error * output.error
@@ -280,7 +271,7 @@ class JointControllerNode(DualJointNode):
                   'tracking_error_rad': self.last_error, 'tracking_error_rms_rad': rms,
                   'torque_limit_hits': self.limit_hits,
                   'pid_integral_n_m': self.controller.integral,
-                  'integral_held_samples': self.held_samples,
+                  'integral_held_samples': self.stage.held_samples,
                   'state_input_age_s': 'never' if state_age is None else state_age,
                   'reference_input_age_s': 'never' if reference_age is None else reference_age,
                   'refused_trajectories': self.refused}
@@ -289,7 +280,7 @@ class JointControllerNode(DualJointNode):
         if self.state_input.is_stale(now_ns):
             return 'ERROR', ('safe output (valves centred): joint/state stale or never '
                              'received'), values
-        trajectory, stamp = self.track.current, self.last_stamp_ns
+        trajectory, stamp = self.track.current, self.stage.last_stamp_ns
         if trajectory is None or stamp is None:
             return 'OK', 'waiting for the first joint/state', values
         held = self.track.sample(stamp).position
@@ -304,7 +295,7 @@ class JointControllerNode(DualJointNode):
             values['trajectory_final_error_rad'] = self.final_error
             return 'WARN', (f'holding {held:.4f} rad: the reference ended (final error '
                             f'{self.final_error * 1e3:.2f} mrad)'), values
-        if not self.applied.following:
+        if not self.stage.applied.following:
             return 'WARN', ('integral held: the measured joint torque misses the command '
                             '(force limits, or the allocator or the plant not actuating)'), values
         return 'OK', f'{self.controller.controller_type} tracking', values

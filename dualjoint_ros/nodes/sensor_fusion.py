@@ -12,16 +12,15 @@ afresh, so that a restarted run repeats the first.
 
 from sensor_msgs.msg import JointState
 
+from dualjoint_ros.core.loop_stages import FusionStage
 from dualjoint_ros.core.parameters import Param
 from dualjoint_ros.core.sensing import (
     DEFAULT_VELOCITY_CUTOFF_HZ,
     DEFAULT_VELOCITY_METHOD,
     FilteredDifference,
-    fused_velocity,
     SensorFaultMonitor,
     VELOCITY_METHODS,
 )
-from dualjoint_ros.core.signals import JointReading
 from dualjoint_ros.nodes.base import DualJointNode
 from dualjoint_ros.nodes.node_parameters import geometry_from, GEOMETRY_PARAMS, INPUT_TIMEOUT
 from dualjoint_ros.nodes.process import run
@@ -70,10 +69,9 @@ class SensorFusionNode(DualJointNode):
 
     def configure_node(self, built):
         """Take the built objects, then the joint/state publisher and actuators/state input."""
-        self.geometry, self.monitor, self.difference = built
+        geometry, monitor, difference = built
+        self.stage = FusionStage(geometry, monitor, difference, self.params['velocity_method'])
         self.input = self.make_watchdog()
-        self.last_result = None
-        self.last_stamp_ns = None
         self.last_output = None
         self.publisher = self.create_lifecycle_publisher(JointState, 'joint/state', LOOP_QOS)
         self.subscribe_one_source('actuators/state', self.on_actuators)
@@ -81,47 +79,36 @@ class SensorFusionNode(DualJointNode):
     def apply_parameters(self, changed, built):
         """Take the new monitor or filter when their settings change."""
         if changed & {'disagreement_threshold', 'fault.detect_samples', 'fault.recover_samples'}:
-            self.monitor = built[1]
+            self.stage.monitor = built[1]
         if 'velocity_cutoff_hz' in changed:
-            self.difference = built[2]
+            self.stage.difference = built[2]
+        self.stage.velocity_method = self.params['velocity_method']
         self.input.set_timeout(self.params['input_timeout'])
 
     def on_actuators(self, msg):
-        """Fuse one sample and publish joint/state with its stamp."""
+        """Fuse one sample (FusionStage) and publish joint/state with its stamp."""
         stamp = stamp_to_ns(msg.header.stamp)
         reading = actuator_reading_from_msg(msg)
         self.input.arrived(self.now_ns())
-        if self.simulated_time_went_back(stamp, self.last_stamp_ns):
-            self.monitor.reset()
-            self.difference.reset()
-            self.last_stamp_ns = self.last_output = None
-        if stamp == self.last_stamp_ns:
+        stage = self.stage
+        if self.simulated_time_went_back(stamp, stage.last_stamp_ns):
+            stage.reset()
+            self.last_output = None
+        if stamp == stage.last_stamp_ns:
             if self.last_output is not None:
                 self.publish(self.publisher, joint_reading_to_msg, self.last_output, stamp)
             return
-        dt = 0.0 if self.last_stamp_ns is None else (stamp - self.last_stamp_ns) * 1e-9
-        self.last_stamp_ns = stamp
-        result = self.monitor.update(reading.rho_1, reading.rho_2, self.geometry,
-                                     reading.rho_1_dot, reading.rho_2_dot, dt)
-        self.last_result = result
-        if result.gamma is None:
-            self.last_output = None
+        self.last_output = stage.step(stamp, reading)
+        if self.last_output is None:
             return
-        gamma = result.gamma
-        j_1, j_2 = self.geometry.jacobian(gamma)
-        gamma_dot = fused_velocity(result, j_1, j_2, reading.rho_1_dot, reading.rho_2_dot,
-                                   self.difference.update(gamma, dt),
-                                   self.params['velocity_method'])
-        torque = j_1 * reading.force_1 + j_2 * reading.force_2
         self.cycles += 1
-        self.last_output = JointReading(gamma, gamma_dot, torque)
         self.publish(self.publisher, joint_reading_to_msg, self.last_output, stamp)
 
     def diagnostic_report(self, now_ns):
         """Report sensor health, the disagreement of eqs. (3)-(4) and the input age."""
         age = self.input.age(now_ns)
         values = {'input_age_s': age if age is not None else 'never'}
-        result = self.last_result
+        result = self.stage.last_result
         if self.input.is_stale(now_ns):
             return 'ERROR', 'no actuators/state input (stale or never received)', values
         values.update(disagreement_rad=result.disagreement, sensor_1_healthy=result.healthy_1,

@@ -741,6 +741,20 @@ def probe_missed(system, start_ns, end_ns):
     return len(both - truth) + len(both - actuators)
 
 
+def plant_stalls(system, start_ns, end_ns):
+    """
+    Return (longest, total) ns the plant stood still in [start_ns, end_ns]: its sample gaps.
+
+    total adds every gap beyond two periods, less one period each (two back-to-back stalls
+    of 1 s seen in CI after a kill: Fast DDS's shared-memory health check of a dead reader's
+    port, run inside a send).  A plant not scheduled cannot centre its valves meanwhile.
+    """
+    stamps = plant_stamps(system, start_ns, end_ns)
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    period = 2_000_000
+    return max(gaps, default=0), sum(gap - period for gap in gaps if gap > 2 * period)
+
+
 def plant_stamps(system, start_ns, end_ns=None):
     """Return the sorted stamps of every plant sample seen (either plant topic)."""
     stamps = {stamp(msg) for msg in in_window(system['truth'], start_ns, end_ns)}

@@ -48,7 +48,7 @@ from fault_support import (
     ms,
     NODES,
     now_ns,
-    plant_stamps,
+    plant_stalls,
     probe_missed,
     released_after,
     rest_bound,
@@ -207,9 +207,8 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     bins = [error_stats(tracking_errors(system, back_up + k * 500_000_000,
                                         back_up + (k + 1) * 500_000_000))[1] for k in range(5)]
     latched = latched_failures(system, back_up, settled)
-    # A plant not scheduled cannot centre its valves: allow its own longest stall.
-    plant = plant_stamps(system, killed - 10_000_000, safe or restarted)
-    plant_stall = max((b - a for a, b in zip(plant, plant[1:])), default=0)
+    # A plant not scheduled cannot centre its valves: allow its own stalls.
+    plant_stall, plant_stalled = plant_stalls(system, killed - 10_000_000, safe or restarted)
     lost = probe_missed(system, back_up, settled)
     alive = all(system.alive().values())
     print(f'\nkill -9 {name}: others alive {all(survivors.values())}; valves centred '
@@ -254,8 +253,8 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
         assert reference_hold < REFERENCE_HELD_BAND, f'moved {1e3 * reference_hold:.1f} mrad'
     elif name != 'hydraulic_plant':
         assert safe is not None, 'the plant never centred its valves'
-        assert safe - killed <= SAFE_BOUND_NS + max(0, plant_stall - 2_000_000), \
-            (ms(safe - killed), ms(plant_stall))
+        assert safe - killed <= SAFE_BOUND_NS + plant_stalled, \
+            (ms(safe - killed), ms(plant_stall), ms(plant_stalled))
         assert held['swing'] <= swing_bound(held), held
     if name in ('sensor_fusion', 'hydraulic_plant'):
         # The controller's watchdog publishes zero torque as a safe output.
@@ -322,8 +321,7 @@ def test_kill_9_allocator_mid_move_the_plant_holds_the_joint_where_it_was(system
                   key=stamp, default=None)
     hold = held_from(system, killed, restarted)
     held = hold_figures(system, killed, hold, restarted)
-    plant = plant_stamps(system, killed - 10_000_000, hold or restarted)
-    plant_stall = max((b - a for a, b in zip(plant, plant[1:])), default=0)
+    plant_stall, plant_stalled = plant_stalls(system, killed - 10_000_000, hold or restarted)
     print(f'\nkill -9 force_allocator at {abs(at_kill.velocity[0]) if at_kill else math.nan:.3f} '
           f'rad/s: valves centred {since(hold, killed)} after the kill; '
           f'{hold_note(held)}; longest plant stall {ms(plant_stall):.1f} ms')
@@ -333,8 +331,8 @@ def test_kill_9_allocator_mid_move_the_plant_holds_the_joint_where_it_was(system
 
     assert at_kill is not None and abs(at_kill.velocity[0]) >= MOVING_AT_KILL, at_kill
     assert hold is not None, 'the plant never centred its valves'
-    assert hold - killed <= SAFE_BOUND_NS + max(0, plant_stall - 2_000_000), \
-        (ms(hold - killed), ms(plant_stall))
+    assert hold - killed <= SAFE_BOUND_NS + plant_stalled, \
+        (ms(hold - killed), ms(plant_stall), ms(plant_stalled))
     # Between the kill and the hold the plant obeys the last command (its watchdog's time).
     assert abs(held['from_fault'] - held['end']) <= 1e3 * FASTEST * (hold - killed) * 1e-9, held
     # The oil columns stop it within their swing, then it rests near where the hold began.

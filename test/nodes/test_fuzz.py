@@ -557,7 +557,7 @@ def fusion_answers(harness):
 
 def test_fusion_actuator_state_fuzzed(harness_of):
     from dualjoint_ros.nodes.sensor_fusion import SensorFusionNode
-    build = functools.partial(harness_of, SensorFusionNode, lambda n: (n.last_stamp_ns,),
+    build = functools.partial(harness_of, SensorFusionNode, lambda n: (n.stage.last_stamp_ns,),
                               input_timeout=10.0)
     assert fuzz_callbacks(build, fusion_answers, 200) == {'/actuators/state'}
 
@@ -579,7 +579,8 @@ def controller_answers(harness):
 
 def controller_recent(node):
     reference = node.track.current
-    return (node.last_stamp_ns, reference and reference.start_ns, reference and reference.end_ns)
+    return (node.stage.last_stamp_ns, reference and reference.start_ns,
+            reference and reference.end_ns)
 
 
 @pytest.mark.parametrize('controller_type, sim_time', [

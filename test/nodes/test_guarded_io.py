@@ -51,14 +51,14 @@ def test_a_bug_in_a_handler_is_a_defect_reported_on_diagnostics(make_node):
     class Broken:
         def update(self, *args, **kwargs):
             raise ValueError('a plain bug')  # a ValueError, but not bad input
-    node.monitor, original = Broken(), node.monitor
+    node.stage.monitor, original = Broken(), node.stage.monitor
     callback(_sample(node))
     assert node.defects == 1 and node.dropped == {}
     assert 'ValueError: a plain bug' in node.last_defect
     status = _diagnostics(node)
     assert status.level == b'\x02' and 'defect' in status.message
     assert 'a plain bug' in status.message
-    node.monitor = original
+    node.stage.monitor = original
     callback(_sample(node))  # the node goes on
     assert node.cycles == 2 and node.defects == 1
     assert _diagnostics(node).level != b'\x02'  # ERROR only while defects keep coming

@@ -176,7 +176,7 @@ def test_allocator_and_plant_deactivate_to_valves_centred_at_once(make_node):
     allocator.trigger_deactivate()
     last = sent.msgs[-1]
     assert is_safe_output(last) and force_command_from_msg(last) == ForceCommand(0.0, 0.0)
-    assert allocator.sent == (0.0, 0.0)
+    assert allocator.stage.sent == (0.0, 0.0)
     assert 'valves centred' in _status(allocator)[1]
 
     plant = make_node(HydraulicPlantNode)

@@ -196,7 +196,7 @@ def test_allocator_takes_the_jacobian_at_the_angle_the_command_carries(allocator
     answers = []
     for index, gamma in enumerate((0.6, 1.2)):
         on_effort(effort_to_msg(EffortCommand(5.0, gamma), stamp + index))
-        j_1, j_2 = node.geometry.jacobian(gamma)
+        j_1, j_2 = node.stage.geometry.jacobian(gamma)
         expected = allocate(j_1, j_2, gamma, 5.0, 'two_norm', 510.0)
         assert forces.sent[-1] == (stamp + index, [], [expected.f_1, expected.f_2], False)
         answers.append(forces.sent[-1][2])
@@ -231,14 +231,14 @@ def test_allocator_refuses_an_implausible_torque_but_saturates_one_just_beyond_t
     on_effort(effort_to_msg(EffortCommand(60.0, 0.6), stamp))
     (_, _, sent, _), = forces.sent
     assert max(abs(force) for force in sent) == pytest.approx(510.0)
-    assert node.saturations == 1
+    assert node.stage.saturations == 1
 
 
 def test_allocator_centres_the_valves_when_both_actuators_have_failed(make_node):
     """No actuator left to allocate to: the safe output (valves centred), never zero force."""
     node = make_node(ForceAllocatorNode, failed_actuator='actuator_1')
     forces = Recorder(node.publisher)
-    node.health.failed[1] = True  # actuator 2 detected as failed on top of the declared one
+    node.stage.health.failed[1] = True  # actuator 2 detected as failed on top of the declared one
     on_effort = guarded(node, '/joint/effort_command')
     stamp = node.now_ns()
     on_effort(effort_to_msg(EffortCommand(5.0, 0.6), stamp))
@@ -266,7 +266,7 @@ def test_fusion_starts_afresh_when_simulated_time_goes_back(make_node):
     outputs = []
     node.publisher.publish = lambda msg: outputs.append(
         (stamp_to_ns(msg.header.stamp), *msg.position, *msg.velocity, *msg.effort))
-    run = lockstep_run(node.geometry)
+    run = lockstep_run(node.stage.geometry)
     for msg in run + run:  # the plant restarted: the same run again from the first stamp
         node.on_actuators(msg)
     first, second = outputs[:len(run)], outputs[len(run):]
@@ -277,10 +277,10 @@ def test_fusion_starts_afresh_when_simulated_time_goes_back(make_node):
 
 def test_allocator_fault_monitor_starts_afresh_when_simulated_time_goes_back(make_node):
     node = make_node(ForceAllocatorNode, use_sim_time=True, input_timeout=10.0)
-    run = lockstep_run(node.geometry)
+    run = lockstep_run(node.stage.geometry)
     for msg in run:
         node.on_actuators(msg)
-    node.health.failed[0] = True  # latched during the old run
+    node.stage.health.failed[0] = True  # latched during the old run
     node.on_actuators(run[-1])  # the same stamp again: still the old run
     assert node.detected_failures() == ['actuator_1']
     node.on_actuators(run[0])  # stamped before the last: a new run
@@ -291,7 +291,7 @@ def test_allocator_compares_no_forces_while_the_plant_holds_on_its_safe_output(m
     # In the safe state the plant holds with its valves centred: the measured forces are the
     # oil columns' answer to the motion, not a commanded force, and must not latch a failure.
     node = make_node(ForceAllocatorNode, input_timeout=10.0, **{'fault.detect_samples': 5})
-    geometry = node.geometry
+    geometry = node.stage.geometry
     (rho_1, rho_2), period_ns = geometry.lengths(0.7), 2_000_000
     one_sided = [actuator_reading_to_msg(ActuatorReading(rho_1, rho_2, 0.0, 0.0, 100.0, 0.0),
                                          k * period_ns) for k in range(1, 301)]

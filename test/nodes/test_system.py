@@ -20,6 +20,8 @@ from ros_helpers import next_domain_id, Probe, Processes, wait_until
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from dualjoint_ros.core.closed_loop import simulate
+from dualjoint_ros.core.trajectory import ReferenceProfile
 from msg_adapters import is_valves_centred, joint_reading_from_msg, stamp_to_ns
 
 pytestmark = pytest.mark.ros
@@ -166,15 +168,20 @@ def test_malformed_messages_are_dropped_counted_and_survived(system):
     probe, diagnostics = system['probe'], system['diagnostics']
     outputs = {topic: probe.collect(JointState, topic, RECORD_QOS) for topic in (
         'joint/state', 'joint/effort_command', 'actuators/force_command')}
-    publishers = {}
-    for topic, msg in _bad_joint_states():
-        publisher = publishers.setdefault(topic, probe.publisher(JointState, topic))
+    bad = _bad_joint_states()
+    publishers = {topic: probe.publisher(JointState, topic) for topic, _ in bad}
+    reference = probe.publisher(JointTrajectory, 'joint/reference')
+    # Published only once the nodes have discovered them (a fresh publisher's first messages
+    # are lost otherwise: seen in CI on a loaded machine, where the plant got none).
+    assert wait_until(lambda: all(publisher.get_subscription_count() > 0 for publisher in
+                                  (*publishers.values(), reference)), 15), \
+        {topic: publisher.get_subscription_count() for topic, publisher in publishers.items()}
+    for topic, msg in bad:
         for _ in range(5):
-            publisher.publish(msg)
+            publishers[topic].publish(msg)
             time.sleep(0.01)
     bad_reference = JointTrajectory(joint_names=['joint'], points=[])
     bad_reference.header.stamp.sec = 1
-    reference = probe.publisher(JointTrajectory, 'joint/reference')
     nan_point = JointTrajectory(joint_names=['joint'], points=[
         JointTrajectoryPoint(positions=[math.nan])])
     nan_point.header.stamp.sec = 1
@@ -310,6 +317,7 @@ def _lockstep_run(tmp_path, label):
 
 
 def test_lockstep_runs_repeat_sample_for_sample_and_track_the_sine(tmp_path):
+    """Two lockstep runs of the nodes agree sample for sample, and with the core's chain."""
     first = _lockstep_run(tmp_path, 'first')
     second = _lockstep_run(tmp_path, 'second')
     common = sorted(set(first) & set(second))
@@ -318,6 +326,14 @@ def test_lockstep_runs_repeat_sample_for_sample_and_track_the_sine(tmp_path):
     assert differing == [], f'{len(differing)} of {len(common)} samples differ'
     period = 2_000_000
     assert all(stamp % period == 0 for stamp in common)
+    # The same stages chained in one process (closed_loop.simulate, config/dualjoint.yaml's
+    # defaults, the lockstep seed): the true state of every sample, bit for bit.
+    chained = simulate(ReferenceProfile('sine'), WINDOW[1] * 1e-9)
+    by_stamp = {(index + 1) * period: (gamma, gamma_dot) for index, (gamma, gamma_dot) in
+                enumerate(zip(chained.gamma, chained.gamma_dot))}
+    unlike = [stamp for stamp in common if first[stamp] != by_stamp[stamp]]
+    assert unlike == [], f'{len(unlike)} of {len(common)} samples differ from the core chain, ' \
+        f'first at {unlike[0] if unlike else None} ns'
     errors = [0.785 + 0.3 * math.sin(2 * math.pi * 0.5 * stamp * 1e-9) - first[stamp][0]
               for stamp in common]
     rms = math.sqrt(sum(e * e for e in errors) / len(errors))
