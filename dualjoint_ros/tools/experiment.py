@@ -22,8 +22,7 @@ in the summary; a claim that does not reproduce is reported as such, with the re
 """
 
 import argparse
-from dataclasses import dataclass, field
-import math
+from dataclasses import dataclass
 import os
 from pathlib import Path
 import re
@@ -32,13 +31,18 @@ import signal
 import sys
 import time
 
-import yaml
-
 from dualjoint_ros.tools import experiment_analysis as analysis
+from dualjoint_ros.tools.experiment_scenarios import (
+    config_files,
+    merged_parameters,
+    NODES,
+    QUICK_DURATION,
+    RunSpec,
+    SCENARIOS,
+)
+from dualjoint_ros.tools.experiment_summary import write_summary
 from dualjoint_ros.tools.processes import ProcessGroup, raise_interrupt, write_params_file
 
-NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
-         'reference_generator')
 RECORDED_TOPICS = ('joint/true_state', 'joint/reference', 'actuators/force_command',
                    'joint/effort_command', 'actuators/state', '/diagnostics', '/clock')
 PLANT = 'hydraulic_plant'
@@ -53,154 +57,10 @@ STALL_TIMEOUT = 90.0
 RECORD_RETRIES = 3  # repetitions of a run whose bag misses samples or that timed out
 _TIMEOUT_LINE = re.compile(r'lockstep: no force command for sample (\d+) ns')
 DOMAIN_RANGE = 200  # domains 1..200 (LOCALHOST discovery)
-SUMMARY_NAME = 'summary.md'
-LAW_NAMES = {'pd': 'PD', 'pid': 'PID', 'hinf': 'H-infinity', 'mixsyn': 'mixsyn'}
 
 
 class ExperimentError(RuntimeError):
     """A run could not be carried out (a process died, the loop never started, a stall)."""
-
-
-# -- scenarios ----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Reference:
-    """The reference_generator settings of a run (profile and its parameters)."""
-
-    profile: str
-    offset: float = 0.785
-    amplitude: float = 0.3
-    frequency_hz: float = 0.5
-    duration: float = 1.0
-
-    def params(self):
-        """Return the reference_generator parameters."""
-        return {'profile': self.profile, 'offset': self.offset, 'amplitude': self.amplitude,
-                'frequency_hz': self.frequency_hz, 'duration': self.duration}
-
-    def describe(self):
-        """Return a one-line description."""
-        if self.profile == 'smooth_move':
-            return (f'minimum-jerk step of {self.amplitude:g} rad over {self.duration:g} s '
-                    f'from {self.offset:g} rad')
-        if self.profile == 'sine':
-            return (f'sine of {self.amplitude:g} rad at {self.frequency_hz:g} Hz about '
-                    f'{self.offset:g} rad')
-        return f'{self.profile} (offset {self.offset:g} rad, amplitude {self.amplitude:g} rad)'
-
-    @property
-    def is_step(self):
-        """Return True for step-like profiles (a settling time is defined)."""
-        return self.profile in ('step', 'smooth_move')
-
-    @property
-    def steady_from(self):
-        """Return the end of the first period of a sine (s), else None."""
-        return 1.0 / self.frequency_hz if self.profile == 'sine' else None
-
-
-# Paper scenarios **[estimate]**: the paper's trajectories are not published; physics.md suggests
-# a 0.3-0.5 rad smooth step or a 0.3 rad sine at 0.5-2 Hz around 45 deg.  The smooth step was
-# chosen (a "joint angle response" as Figures 5 and 6 show, and a settling time is defined).
-PAPER_REFERENCE = Reference('smooth_move', offset=0.785, amplitude=0.3, duration=0.5)
-# Allocation scenario: physics.md's demanding case, 0.3 rad at 2 Hz (about 34 N m of inertial
-# torque at I = 0.71, near the attainable 25-41 N m).  The sine starts with a velocity step of
-# 3.77 rad/s at 45 deg (where |j_1| = |j_2| and every allocation gives the same forces), so the
-# peak force is also reported after the first period.
-TORQUE_REFERENCE = Reference('sine', offset=0.785, amplitude=0.3, frequency_hz=2.0)
-PAPER_DURATION = 4.0  # s of simulated time
-ALLOCATION_DURATION = 3.0  # s (6 periods)
-QUICK_DURATION = 1.5  # s, --quick (tests)
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One run: the plant inertia, the controller, the allocation and the reference."""
-
-    name: str
-    law: str
-    inertia: float
-    inertia_estimate: float
-    reference: Reference
-    duration: float
-    allocation: str = 'two_norm'
-    blend_weight: float = 0.5
-    preload_force: float = 0.0
-    acceleration_feedforward: bool = True
-
-    def node_params(self):
-        """Return {node: {parameter: value}}: this run's layer over the configuration files."""
-        return {
-            'hydraulic_plant': {'inertia': float(self.inertia)},
-            'joint_controller': {'controller_type': self.law,
-                                 'inertia_estimate': float(self.inertia_estimate),
-                                 'acceleration_feedforward': self.acceleration_feedforward},
-            'force_allocator': {'mode': self.allocation,
-                                'blend_weight': float(self.blend_weight),
-                                'preload_force': float(self.preload_force)},
-            'reference_generator': self.reference.params(),
-        }
-
-    def allocation_label(self):
-        """Return the allocation as shown in the summary."""
-        if self.allocation == 'blend':
-            return f'blend {self.blend_weight:g}'
-        if self.allocation == 'preload':
-            return f'preload {self.preload_force:g} N'
-        return self.allocation
-
-    def describe(self):
-        """Return the cells 'law', 'I', 'I_hat', 'allocation' of the summary table."""
-        return {'law': LAW_NAMES[self.law], 'I': self.inertia, 'I_hat': self.inertia_estimate,
-                'allocation': self.allocation_label()}
-
-    def title(self):
-        """Return a one-line title for progress lines and figures."""
-        ff = ', accel. feedforward' if self.acceleration_feedforward else ''
-        return (f'{LAW_NAMES[self.law]}, I = {self.inertia:g}, I_hat = '
-                f'{self.inertia_estimate:g}{ff}, {self.allocation_label()}')
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A named group of runs."""
-
-    name: str
-    summary: str
-    runs: tuple = field(default_factory=tuple)
-
-
-def _paper_run(name, law, inertia, inertia_estimate):
-    return RunSpec(name, law, inertia, inertia_estimate, PAPER_REFERENCE, PAPER_DURATION)
-
-
-def _allocation_run(mode, **options):
-    return RunSpec(f'allocation-{mode}', 'pid', 0.71, 0.71, TORQUE_REFERENCE,
-                   ALLOCATION_DURATION, allocation=mode, **options)
-
-
-SCENARIOS = {scenario.name: scenario for scenario in (
-    Scenario('paper-fig5', 'Figure 5: PID, overestimated inertia (I = 0.36, I_hat = 0.71)',
-             (_paper_run('paper-fig5', 'pid', 0.36, 0.71),)),
-    Scenario('paper-fig6', 'Figure 6: H-infinity lead, overestimated inertia (I = 0.36, '
-             'I_hat = 0.71)', (_paper_run('paper-fig6', 'hinf', 0.36, 0.71),)),
-    Scenario('paper-underestimated', 'Section 5: underestimated inertia (I = 0.71, '
-             'I_hat = 0.2), PID and H-infinity lead',
-             (_paper_run('paper-underestimated-pid', 'pid', 0.71, 0.2),
-              _paper_run('paper-underestimated-hinf', 'hinf', 0.71, 0.2))),
-    Scenario('nominal', 'Nominal inertia (I = I_hat = 0.71): PD, PID and H-infinity lead',
-             tuple(_paper_run(f'nominal-{law}', law, 0.71, 0.71)
-                   for law in ('pd', 'pid', 'hinf'))),
-    Scenario('mixsyn', 'Beyond the paper: the synthesized mixsyn controller in the '
-             "paper's three cases (overestimated, underestimated, nominal inertia)",
-             (_paper_run('paper-overestimated-mixsyn', 'mixsyn', 0.36, 0.71),
-              _paper_run('paper-underestimated-mixsyn', 'mixsyn', 0.71, 0.2),
-              _paper_run('nominal-mixsyn', 'mixsyn', 0.71, 0.71))),
-    Scenario('allocation', 'Allocation modes on PID nominal under a large-torque sine: '
-             '2-norm, infinity-norm, blend 0.5, 2-norm + 100 N preload',
-             (_allocation_run('two_norm'), _allocation_run('inf_norm'),
-              _allocation_run('blend', blend_weight=0.5),
-              _allocation_run('preload', preload_force=100.0))),
-)}
 
 
 # -- processes ----------------------------------------------------------------------------------
@@ -211,27 +71,6 @@ def _command(executable):
     from ament_index_python.packages import get_package_prefix
     return [os.path.join(get_package_prefix('dualjoint_ros'), 'lib', 'dualjoint_ros',
                          executable)]
-
-
-def config_files():
-    """Return the installed config/dualjoint.yaml and config/lockstep.yaml."""
-    from ament_index_python.packages import get_package_share_directory
-    share = Path(get_package_share_directory('dualjoint_ros')) / 'config'
-    return share / 'dualjoint.yaml', share / 'lockstep.yaml'
-
-
-def merged_parameters(files, layer):
-    """Return {node: {parameter: value}} as the nodes see it: files in order, then layer."""
-    merged = {name: {} for name in NODES}
-    documents = [yaml.safe_load(Path(path).read_text()) for path in files]
-    documents.append({node: {'ros__parameters': values} for node, values in layer.items()})
-    for document in documents:
-        for key, block in (document or {}).items():
-            values = (block or {}).get('ros__parameters', {})
-            for node in (NODES if key == '/**' else (key,)):
-                if node in merged:
-                    merged[node].update(values)
-    return merged
 
 
 # -- watching the run ---------------------------------------------------------------------------
@@ -513,254 +352,6 @@ def run_one(spec, quick, work_dir, output_dir, first_domain, progress, reanalyse
                       f'{reference.describe()}', samples, plant['force_limit'])
     return RunResult(spec, duration, metrics, missing, csv_path, png_path, run_dir / 'bag',
                      domain, wall, timeouts, attempt, samples)
-
-
-# -- summary ------------------------------------------------------------------------------------
-def summary_markdown(results, claims, command, quick):
-    """Return the Markdown summary of all runs: setup, one table, the claims, the figures."""
-    runs = [r.spec for r in results]
-    references = {}
-    for spec in runs:
-        references.setdefault(spec.reference, []).append(spec.name)
-    lines = ['# Experiments', '',
-             f'Generated by `{command}`' + (' (quick: short runs, for tests)' if quick else '')
-             + '; regenerate everything with `scripts/experiments --all` (several minutes; '
-             '`--reanalyse` redoes only the analysis from the bags in the work directory).  '
-             'Every run starts the five nodes as separate processes in lockstep (the plant '
-             'owns simulated time; `config/dualjoint.yaml` + `config/lockstep.yaml` + the '
-             "run's parameters), records the loop with `recorder` and is analysed from the bag.",
-             '', "References **[estimate]** (the paper's trajectories are not published):", '']
-    for reference, names in references.items():
-        lines.append(f'- {reference.describe()}: {", ".join(names)}')
-    lines += ['', f'The paper scenarios share the {PAPER_REFERENCE.describe()} (physics.md: a '
-              '0.3-0.5 rad smooth step or a 0.3 rad sine at 0.5-2 Hz around 45 deg; a step as '
-              'Figures 5 and 6 show a "joint angle response", with a settling time).  The '
-              f'allocation scenario uses the {TORQUE_REFERENCE.describe()}: about 34 N m of '
-              'inertial torque at I = 0.71, near the attainable 25-41 N m.']
-    defaults = merged_parameters(config_files(), {})
-    lines += ['', f'All runs: acceleration feedforward on, torque limit '
-              f'{defaults["joint_controller"]["torque_limit"]:g} N m, force limit '
-              f'{defaults["hydraulic_plant"]["force_limit"]:g} N, '
-              f'{defaults["hydraulic_plant"]["rate_hz"]:g} Hz.  Error = gamma_des - gamma '
-              '(true angle), gamma_des from the reference preview at each sample stamp.  '
-              'Settling: time after which gamma stays within '
-              f'{100 * analysis.SETTLE_FRACTION:g} % of the step of its final value.  Peak '
-              'force: max abs(f_i) of the commanded forces; after 1st '
-              'period: from t = 1/f on (sine runs, whose reference starts with a velocity '
-              'step).  Saturation: time with a force within 0.5 % of the limit.  Internal '
-              "force: n . f, n of eq. (10) at the sample's gamma.  peak abs(f): max of "
-              'sqrt(f_1^2 + f_2^2).', '']
-    rows = [analysis.summary_row(r.spec.name, r.spec.describe(), r.metrics,
-                                 settles=r.spec.reference.is_step) for r in results]
-    lines += [analysis.markdown_table(analysis.SUMMARY_COLUMNS, rows), '']
-    durations = sorted({r.duration for r in results})
-    incomplete = [f'{r.spec.name} ({r.missing})' for r in results if r.missing]
-    timeouts = [f'{r.spec.name} ({r.lockstep_timeouts})' for r in results
-                if r.lockstep_timeouts]
-    lines += [f'Simulated duration per run: {", ".join(f"{d:g} s" for d in durations)}.  '
-              'Samples missing from a bag: ' + (', '.join(incomplete) or 'none') +
-              '.  Lockstep timeouts: ' + (', '.join(timeouts) or 'none') + '.  Runs repeated '
-              'because the recording was incomplete or the plant timed out (lockstep runs '
-              'repeat sample for sample, so a repetition only completes the record): '
-              + (', '.join(f'{r.spec.name} ({r.attempts - 1})' for r in results
-                           if r.attempts > 1) or 'none') + '.', '',
-              "## The paper's claims", '',
-              'Criteria: (a), (e) lower RMS error ("holds marginally" if lower by less than '
-              f'{100 * analysis.MARGINAL:g} %); (b) RMS error at least '
-              f'{analysis.SIGNIFICANT_RATIO:g} times the nominal one; (c) peak force lower by '
-              f'more than {100 * analysis.PEAK_MARGIN:g} % (after the first period); (d) '
-              'internal force RMS of the 2-norm lower than that of every other mode by more '
-              f'than {100 * analysis.PEAK_MARGIN:g} %; (f) the largest RMS error of mixsyn over '
-              "the three inertia cases lower than both the PID's and the lead's (marginal "
-              'band as (a)).', '',
-              analysis.claims_markdown(claims, explanations(results, claims)), '',
-              '## Figures', '']
-    for r in results:
-        lines += [f'### {r.spec.name}', '', f'{r.spec.title()}; {r.spec.reference.describe()}.',
-                  '', f'![{r.spec.name}]({r.png.name})', '']
-    return '\n'.join(lines)
-
-
-def closed_loop_poles(law, inertia, inertia_estimate, pid_pole, omega_a):
-    """
-    Return the closed-loop poles of the linear loop C(s) / (I s^2) (numpy roots).
-
-    PID (eq. 17, triple pole p at I = I_hat): I s^3 + I_hat (3p s^2 + 3p^2 s + p^3); lead
-    (eq. 22): (I / omega_a) s^3 + 3 I s^2 + 3 I_hat omega_a s + I_hat omega_a^2.
-    """
-    import numpy as np
-    if law == 'pid':
-        p = pid_pole
-        coefficients = [inertia, inertia_estimate * 3 * p, inertia_estimate * 3 * p * p,
-                        inertia_estimate * p ** 3]
-    elif law == 'hinf':
-        coefficients = [inertia / omega_a, 3 * inertia, 3 * inertia_estimate * omega_a,
-                        inertia_estimate * omega_a ** 2]
-    else:
-        raise ValueError(f'law must be pid or hinf, got {law!r}')
-    return [complex(root) for root in np.roots(coefficients)]
-
-
-def _poles_text(poles):
-    """Return the poles as 'a, b +/- cj (damping z)', slowest last."""
-    parts = []
-    for pole in sorted((p for p in poles if p.imag >= -1e-9), key=lambda p: p.real):
-        if pole.imag > 1e-9:
-            parts.append(f'{pole.real:.2f} +/- {pole.imag:.2f}j (damping '
-                         f'{-pole.real / abs(pole):.2f})')
-        else:
-            parts.append(f'{pole.real:.2f}')
-    return ', '.join(parts)
-
-
-def _peak_acceleration(reference, duration, period=0.002):
-    from dualjoint_ros.core.trajectory import ReferenceProfile
-    profile = ReferenceProfile(reference.profile, reference.offset, reference.amplitude,
-                               reference.frequency_hz, 0.0, reference.duration)
-    steps = int(round(duration / period))
-    return max(abs(profile.sample(k * period)[2]) for k in range(steps + 1))
-
-
-def _settle_text(metrics):
-    settle = metrics['settling_time']
-    return 'does not settle' if settle is None else f'settles in {settle:.2f} s'
-
-
-def explanations(results, claims):
-    """
-    Return {claim key: explanation} for every evaluated claim, with numbers from the runs.
-
-    The explanations use the runs' metrics and samples and the linear loop of the designs
-    (closed-loop poles); they say why a claim holds, holds only marginally or does not hold.
-    """
-    by_name = {r.spec.name: r for r in results}
-    verdicts = {claim.key: claim.verdict for claim in claims}
-    params = merged_parameters(config_files(), {})['joint_controller']
-    p, omega_a = params['pid.pole'], params['hinf.omega_a']
-
-    def poles(law, spec):
-        return _poles_text(closed_loop_poles(law, spec.inertia, spec.inertia_estimate, p,
-                                             omega_a))
-    text = {}
-    if verdicts.get('a') not in (None, 'not evaluated'):
-        pid, hinf = by_name['paper-fig5'], by_name['paper-fig6']
-        spec = pid.spec
-        excess = (spec.inertia_estimate - spec.inertia) * _peak_acceleration(
-            spec.reference, pid.duration)
-        kp = 3.0 * spec.inertia_estimate * p * p
-        lead_dc = spec.inertia_estimate * omega_a * omega_a / 3.0
-        text['a'] = (
-            f'Why: with acceleration feedforward and I_hat > I the feedforward over-drives the '
-            f'joint by (I_hat - I) gamma_ddot_des, up to {excess:.2f} N m here, and the error '
-            f'is mostly the response of each loop to that same torque.  Both laws were designed '
-            f'for the same crossover (about 15 rad/s) and have the same low-frequency '
-            f'stiffness (PID K_p = 3 I_hat p^2 = {kp:.1f} N m/rad, lead DC gain I_hat '
-            f'omega_a^2 / 3 = {lead_dc:.1f} N m/rad), so they reject it almost alike.  The '
-            f'over-estimate raises the loop gain by I_hat / I = '
-            f"{spec.inertia_estimate / spec.inertia:.2f}, which neither law minds (the PID's "
-            f'negative gain margin limits gain *decreases*): closed-loop poles PID '
-            f'{poles("pid", spec)}; lead {poles("hinf", spec)}.  PID '
-            f'{_settle_text(pid.metrics)}, lead {_settle_text(hinf.metrics)}.'
-            + ('' if verdicts['a'] == 'holds' else
-               "  The paper's clear advantage of the lead is therefore not reproduced here; "
-               'it may come from effects of the real rig this simulation does not have.'))
-    if verdicts.get('b') not in (None, 'not evaluated'):
-        bad = by_name['paper-underestimated-pid']
-        spec = bad.spec
-        ratio = spec.inertia_estimate / spec.inertia
-        text['b'] = (
-            f'Why: an under-estimate lowers the loop gain to I_hat / I = {ratio:.2f} '
-            f"({20.0 * math.log10(ratio):.1f} dB), still above the PID's stability limit (1/9, "
-            f'-19.1 dB) but it moves the closed-loop poles from a triple pole at -{p:g} to '
-            f'{poles("pid", spec)}, a slow, lightly damped loop; and the feedforward supplies '
-            f'only {100.0 * ratio:.0f} % of the acceleration torque.  The PID '
-            f'{_settle_text(bad.metrics)} (nominal: '
-            f'{_settle_text(by_name["nominal-pid"].metrics)}).')
-    if verdicts.get('e') not in (None, 'not evaluated'):
-        pid, hinf = by_name['paper-underestimated-pid'], by_name['paper-underestimated-hinf']
-        spec = pid.spec
-        worse_peak = hinf.metrics['max_error'] > pid.metrics['max_error']
-        text['e'] = (
-            f'Why: with the loop gain at I_hat / I = {spec.inertia_estimate / spec.inertia:.2f} '
-            f'the closed-loop poles are lead {poles("hinf", spec)}; PID {poles("pid", spec)}: '
-            f'the lead {_settle_text(hinf.metrics)}, the PID {_settle_text(pid.metrics)}.'
-            + (" But the lead's first error peak, during the move, is the larger one: the "
-               "PID's integral, which builds up during the move, likely lowers that peak and "
-               "then causes the PID's overshoot; the verdict rests on the RMS error, not on "
-               'the max error.' if worse_peak else ''))
-    if verdicts.get('c') not in (None, 'not evaluated'):
-        text['c'] = _allocation_peak_text(by_name)
-    if verdicts.get('d') not in (None, 'not evaluated'):
-        two = by_name['allocation-two_norm']
-        limit = merged_parameters(config_files(), two.spec.node_params())[
-            'hydraulic_plant']['force_limit']
-        free = [s.internal for s in two.samples
-                if max(abs(s.force_1), abs(s.force_2)) < analysis.SATURATION_FRACTION * limit]
-        free_rms = math.sqrt(sum(v * v for v in free) / len(free)) if free else 0.0
-        text['d'] = (
-            f'Why: the 2-norm solution (eq. 8) lies along J, orthogonal to n, so it carries no '
-            f'internal force: over its {len(free)} unsaturated samples the RMS is '
-            f'{free_rms:.2f} N (the allocator works from the fused angle, n here from the true '
-            f'one).  Its {two.metrics["internal_rms"]:.2f} N RMS over the run comes from the '
-            f'{two.metrics["saturation_time"]:.3f} s at the force limit, where the '
-            f'saturation-aware allocation moves along n to keep the torque.  The infinity-norm '
-            f'(equal magnitudes) and the preload carry a null-space component by construction.')
-    if verdicts.get('f') not in (None, 'not evaluated'):
-        text['f'] = _mixsyn_text(by_name)
-    return text
-
-
-def _mixsyn_text(by_name):
-    """Return the explanation of claim (f): what mixsyn was designed for and what it cost."""
-    from dualjoint_ros.core.control_law import MIXSYN_DEFAULTS
-
-    under = {law: by_name[names[1]].metrics for law, names in analysis.MIXSYN_CASES.items()}
-    low = MIXSYN_DEFAULTS['mixsyn_inertia_ratio_min']
-    high = MIXSYN_DEFAULTS['mixsyn_inertia_ratio_max']
-    return (
-        f'Why: mixsyn is synthesized for the whole range I / I_hat in [{low:.3g}, {high:.3g}] '
-        '(W3 covers it as multiplicative uncertainty) with integral action from its input-'
-        'disturbance weight, so the feedforward error (I - I_hat) gamma_ddot_des is rejected by '
-        'a loop that keeps its shape over the range, and it crosses over at about 20 rad/s '
-        "against the others' 15.  The cost is force: in the underestimated case its peak "
-        f"force is {under['mixsyn']['peak_force']:.1f} N against "
-        f"{under['PID']['peak_force']:.1f} N (PID) and "
-        f"{under['H-infinity']['peak_force']:.1f} N (lead).  These three cases lie inside the "
-        'range; outside it mixsyn loses (docs/design/mixsyn.md: its linear loop is unstable '
-        'beyond I / I_hat = 7.76, where the lead is not).')
-
-
-def _allocation_peak_text(by_name):
-    from dualjoint_ros.core.geometry import Geometry
-    two, inf = by_name['allocation-two_norm'], by_name['allocation-inf_norm']
-    reference = two.spec.reference
-    plant = merged_parameters(config_files(), two.spec.node_params())['hydraulic_plant']
-    geometry = Geometry(plant['geometry.psi'], plant['geometry.r'], plant['geometry.k'])
-    ratios = []
-    for gamma in (reference.offset - reference.amplitude, reference.offset + reference.amplitude):
-        j_1, j_2 = geometry.jacobian(gamma)
-        ratios.append(max(abs(j_1), abs(j_2)) * (abs(j_1) + abs(j_2)) / (j_1 ** 2 + j_2 ** 2))
-    return (
-        f'Why: for the same torque the 2-norm puts more force on the actuator with the longer '
-        f"moment arm; at the sine's extremes (gamma = "
-        f'{reference.offset - reference.amplitude:.3f} and '
-        f'{reference.offset + reference.amplitude:.3f} rad), where the inertial torque peaks, '
-        f"its larger force is {ratios[0]:.3f} and {ratios[1]:.3f} times the infinity-norm's "
-        f'equal magnitudes.  The 2-norm therefore reaches the {plant["force_limit"]:g} N limit '
-        f'({two.metrics["saturation_time"]:.3f} s at it; the saturation-aware allocation then '
-        f'keeps the torque by moving along n, which caps its peak at the limit and so '
-        f'understates the difference), the infinity-norm stays below it '
-        f'({inf.metrics["saturation_time"]:.3f} s).  At 45 deg, where the sine starts with a '
-        f'velocity step, |j_1| = |j_2| and the two coincide.')
-
-
-def write_summary(results, output_dir, command, quick):
-    """Evaluate the claims and write summary.md; return (path, claims)."""
-    metrics = {r.spec.name: r.metrics for r in results}
-    claims = analysis.evaluate_claims(metrics)
-    path = Path(output_dir) / SUMMARY_NAME
-    path.write_text(summary_markdown(results, claims, command, quick))
-    return path, claims
 
 
 # -- command line -------------------------------------------------------------------------------

@@ -291,6 +291,7 @@ RUNG_OUT = 0.3  # mrad: a departure from a straight line over 0.5 s below this i
 # swing's last ringing and the friction's creep.
 CREEP_BOUND = 0.5  # mrad/s
 MOVING_AT_KILL = 0.2  # rad/s: the joint must have been moving at the kill, whatever the lag
+FRESH_NS = 10_000_000  # the sample that triggers the kill is at most this old (5 periods)
 FASTEST = 0.7  # rad/s: above the sine's 0.63 rad/s peak and what 50 ms of a stale command adds
 
 
@@ -298,7 +299,10 @@ def test_kill_9_allocator_mid_move_the_plant_holds_the_joint_where_it_was(system
     process = system.nodes['force_allocator']
     truth = system['truth']
     wait_tracking(system, BACK_BOUND)
-    assert wait_until(lambda: MOVING[0] <= abs(truth[-1].velocity[0]) <= MOVING[1], 10, 0.001)
+    # Killed on a fresh sample moving fast (seen in CI: a probe 0.1 s behind the plant had the
+    # joint at 0.12 rad/s, slowing, when the kill came).
+    assert wait_until(lambda: now_ns() - stamp(truth[-1]) <= FRESH_NS
+                      and MOVING[0] <= abs(truth[-1].velocity[0]) <= MOVING[1], 20, 0.001)
     killed = now_ns()
     os.killpg(process.pid, signal.SIGKILL)
     assert process.wait(5) == -signal.SIGKILL

@@ -17,7 +17,7 @@ from dualjoint_ros.core.control_design import (
     plant_model,
 )
 from dualjoint_ros.core.synthesis import mixsyn_design
-from dualjoint_ros.tools import design_report
+from dualjoint_ros.tools import design_margins, design_report, design_robustness
 
 NAMES = ('PD', 'PID', 'H-infinity', 'mixsyn')
 
@@ -31,7 +31,7 @@ def _expected(name, lag_hz, inertia_estimate=0.71, pd_pole=7.5, pid_pole=5.0, om
     controller = {'PD': pd_design(inertia_estimate, pd_pole),
                   'PID': pid_design(inertia_estimate, pid_pole),
                   'H-infinity': hinf_lead_design(inertia_estimate, omega_a),
-                  'mixsyn': design_report.mixsyn_controller(inertia_estimate)}[name]
+                  'mixsyn': design_margins.mixsyn_controller(inertia_estimate)}[name]
     lag = None if lag_hz is None else actuator_lag(lag_hz)
     return loop_margins(controller, plant_model(inertia_estimate), lag, hinf_weight(omega_a))
 
@@ -71,7 +71,7 @@ def _number(cell):
 
 
 def test_design_table_rows_equal_loop_margins():
-    rows = design_report.design_table()
+    rows = design_margins.design_table()
     assert [(r['controller'], r['lag']) for r in rows] == [
         ('PD', 'none'), ('PD', '50 Hz'), ('PID', 'none'), ('PID', '50 Hz'),
         ('H-infinity', 'none'), ('H-infinity', '50 Hz'), ('mixsyn', 'none'), ('mixsyn', '50 Hz')]
@@ -85,7 +85,7 @@ def test_design_table_rows_equal_loop_margins():
 
 def test_peak_complementary_sensitivity_is_that_of_the_loop():
     omega = np.logspace(-2.0, 4.0, 4001)
-    rows = design_report.design_table(omega=omega)
+    rows = design_margins.design_table(omega=omega)
     for row in rows:
         controller = _expected_controller(row['controller'])
         lag = 1.0 if row['lag_hz'] is None else 1.0 / (1j * omega / (2 * math.pi * 50.0) + 1.0)
@@ -101,16 +101,16 @@ def test_peak_complementary_sensitivity_is_that_of_the_loop():
 
 def _expected_controller(name):
     return {'PD': pd_design(0.71), 'PID': pid_design(0.71), 'H-infinity': hinf_lead_design(0.71),
-            'mixsyn': design_report.mixsyn_controller(0.71)}[name]
+            'mixsyn': design_margins.mixsyn_controller(0.71)}[name]
 
 
 def test_design_table_follows_its_parameters():
-    rows = design_report.design_table(pid_pole=10.0, lag_hz=50.0)
+    rows = design_margins.design_table(pid_pole=10.0, lag_hz=50.0)
     pid_lag = next(r for r in rows if r['controller'] == 'PID' and r['lag_hz'] == 50.0)
     assert pid_lag['phase_margin_deg'] == pytest.approx(65.6, abs=0.06)
     # A different true inertia (robustness sweep use): I = 10 I_hat lowers the loop gain below
     # the PID's 1/9 gain margin; the lead (infinite gain margin) stays stable.
-    rows = design_report.design_table(inertia=7.1)
+    rows = design_margins.design_table(inertia=7.1)
     assert not next(r for r in rows if r['controller'] == 'PID')['stable']
     assert next(r for r in rows if r['controller'] == 'H-infinity')['stable']
 
@@ -165,7 +165,7 @@ def _png_size(data):
 
 
 def test_figure_is_a_small_png(tmp_path):
-    path = design_report.sensitivity_figure(tmp_path / 'fig.png')
+    path = design_margins.sensitivity_figure(tmp_path / 'fig.png')
     data = path.read_bytes()
     assert _png_size(data) == (800, 500)
     assert 10_000 < len(data) < 200_000
@@ -217,11 +217,11 @@ LINEAR_KEYS = ('stable', 'phase_margin_deg', 'gain_margin_db', 'crossover_rad_s'
 def _controller(name, inertia_estimate=0.71):
     return {'PD': pd_design(inertia_estimate), 'PID': pid_design(inertia_estimate),
             'H-infinity': hinf_lead_design(inertia_estimate),
-            'mixsyn': design_report.mixsyn_controller(inertia_estimate)}[name]
+            'mixsyn': design_margins.mixsyn_controller(inertia_estimate)}[name]
 
 
 def test_sweep_grid_is_41_log_points_over_two_decades():
-    ratios = design_report.SWEEP_RATIOS
+    ratios = design_robustness.SWEEP_RATIOS
     assert len(ratios) == 41
     assert ratios[0] == pytest.approx(0.1) and ratios[-1] == pytest.approx(10.0)
     assert ratios[20] == pytest.approx(1.0)
@@ -230,7 +230,7 @@ def test_sweep_grid_is_41_log_points_over_two_decades():
 
 
 def test_sweep_rows_equal_loop_margins():
-    rows = design_report.robustness_sweep()
+    rows = design_robustness.robustness_sweep()
     assert len(rows) == 4 * 41
     lag = actuator_lag(50.0)
     for index, row in enumerate(rows):
@@ -254,7 +254,7 @@ def test_sweep_stability_pattern():
 
     mixsyn: unstable above 7.76 I_hat with the lag, 7.90 without (the top three points).
     """
-    rows = design_report.robustness_sweep()
+    rows = design_robustness.robustness_sweep()
     unstable = {(r['controller'], round(r['ratio'], 3)) for r in rows if not r['stable']}
     mixsyn = {('mixsyn', 7.943), ('mixsyn', 8.913), ('mixsyn', 10.0)}
     assert unstable == {('PID', 8.913), ('PID', 10.0)} | mixsyn
@@ -266,30 +266,30 @@ def test_sweep_stability_pattern():
 def test_stability_boundaries_against_closed_forms():
     lag = actuator_lag(50.0)
     # PID without lag: Routh on I s^3 + I_hat (3p s^2 + 3p^2 s + p^3) gives I < 9 I_hat.
-    low, high = design_report.stability_boundaries(_controller('PID'), 0.71)
+    low, high = design_robustness.stability_boundaries(_controller('PID'), 0.71)
     assert low is None and high == pytest.approx(9.0, rel=1e-9)
     # With the lag: G scales as 1 / I, so the boundary is 1 / gain_margin_ratio.
     for name in ('PID', 'H-infinity'):
         margins = loop_margins(_controller(name), plant_model(0.71), lag)
-        low, high = design_report.stability_boundaries(_controller(name), 0.71, lag)
+        low, high = design_robustness.stability_boundaries(_controller(name), 0.71, lag)
         bound = high if name == 'PID' else low
         assert bound == pytest.approx(1.0 / margins['gain_margin_ratio'], rel=1e-9), name
-    assert design_report.stability_boundaries(_controller('PID'), 0.71, lag)[0] is None
-    assert design_report.stability_boundaries(_controller('H-infinity'), 0.71, lag)[1] is None
+    assert design_robustness.stability_boundaries(_controller('PID'), 0.71, lag)[0] is None
+    assert design_robustness.stability_boundaries(_controller('H-infinity'), 0.71, lag)[1] is None
     # PD with a first-order lag tau: stable for every I while p tau < 2.
-    assert design_report.stability_boundaries(_controller('PD'), 0.71, lag) == (None, None)
-    with pytest.raises(design_report.DesignReportError, match='stable at I = I_hat'):
-        design_report.stability_boundaries(_controller('PID'), 0.71, actuator_lag(0.1))
+    assert design_robustness.stability_boundaries(_controller('PD'), 0.71, lag) == (None, None)
+    with pytest.raises(design_margins.DesignReportError, match='stable at I = I_hat'):
+        design_robustness.stability_boundaries(_controller('PID'), 0.71, actuator_lag(0.1))
 
 
 def _simulated(name, inertia, inertia_estimate, duration):
-    return simulate(design_report.sweep_reference(), duration, inertia=inertia,
+    return simulate(design_robustness.sweep_reference(), duration, inertia=inertia,
                     inertia_estimate=inertia_estimate,
-                    controller_type=design_report.CONTROLLER_TYPES[name])
+                    controller_type=design_margins.CONTROLLER_TYPES[name])
 
 
 def test_simulation_rows_equal_simulate():
-    rows = design_report.robustness_simulations(ratios=(1.0, 10.0), duration=1.0)
+    rows = design_robustness.robustness_simulations(ratios=(1.0, 10.0), duration=1.0)
     assert [(r['controller'], r['ratio']) for r in rows] == [
         (name, ratio) for name in NAMES for ratio in (1.0, 10.0)]
     for row in rows:
@@ -308,7 +308,7 @@ def test_report_sweep_tables_equal_the_computations(default_report):
     assert header[0] == 'controller' and [r[0] for r in rows] == list(NAMES)
     lag = actuator_lag(50.0)
     pid = next(r for r in rows if r[0] == 'PID')
-    _, high = design_report.stability_boundaries(_controller('PID'), 0.71, lag)
+    _, high = design_robustness.stability_boundaries(_controller('PID'), 0.71, lag)
     assert pid[1] == '0.1-7.94' and pid[2] == f'< 0.001 .. {high:.4g}' == '< 0.001 .. 8.857'
     assert pid[3] == '< 0.001 .. 9'
     hinf = next(r for r in rows if r[0] == 'H-infinity')
@@ -338,9 +338,9 @@ def test_report_states_the_real_stability_margin_of_the_four_laws(default_report
     lag = actuator_lag(50.0)
     paragraph = text[text.index('Exact real stability margin.'):].split('\n')[0]
     for name in NAMES:
-        bounds = design_report.stability_boundaries(_controller(name), 0.71, lag)
-        assert f'{name} {design_report._bound_text(bounds)}' in paragraph, name
-    low, high = design_report.stability_boundaries(_controller('mixsyn'), 0.71, lag)
+        bounds = design_robustness.stability_boundaries(_controller(name), 0.71, lag)
+        assert f'{name} {design_robustness._bound_text(bounds)}' in paragraph, name
+    low, high = design_robustness.stability_boundaries(_controller('mixsyn'), 0.71, lag)
     assert f'(symmetric factor {min(1.0 / low, high):.4g})' in paragraph
 
 

@@ -26,11 +26,13 @@ from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.trajectory import ReferenceProfile
 from dualjoint_ros.tools import experiment
 from dualjoint_ros.tools import experiment_analysis as analysis
+from dualjoint_ros.tools import experiment_scenarios as scenarios
+from dualjoint_ros.tools import experiment_summary as summary
 from dualjoint_ros.tools.experiment_analysis import Sample
 
 ROOT = Path(__file__).resolve().parents[2]
 PERIOD = 0.002
-QUICK_SAMPLES = round(experiment.QUICK_DURATION / PERIOD)
+QUICK_SAMPLES = round(scenarios.QUICK_DURATION / PERIOD)
 FORCE_LIMIT = 510.0
 TORQUE_LIMIT = 40.0
 PSI, R, K = math.pi / 2.0, 0.05, 0.20
@@ -178,7 +180,7 @@ def _close(cell, value, digits, scale=1.0):
 def test_summary_row_and_csv_match_the_bag_recomputed_independently(quick_all, name):
     spec = experiment.RUNS[name]
     out, work = quick_all['out'], quick_all['work']
-    rows = _recompute(work / name / 'bag', int(experiment.QUICK_DURATION * 1e9))
+    rows = _recompute(work / name / 'bag', int(scenarios.QUICK_DURATION * 1e9))
     assert len(rows) == QUICK_SAMPLES, 'every plant sample of the run is in the bag'
     assert [round(r[0] / PERIOD) for r in rows] == list(range(1, QUICK_SAMPLES + 1))
     profile = ReferenceProfile(spec.reference.profile, spec.reference.offset,
@@ -198,7 +200,7 @@ def test_summary_row_and_csv_match_the_bag_recomputed_independently(quick_all, n
         assert internal == pytest.approx(expected[6], abs=1e-9)
     figures = _expected_figures(rows, spec)
     cells = _summary_rows(out)[name]
-    assert cells['law'] == experiment.LAW_NAMES[spec.law]
+    assert cells['law'] == scenarios.LAW_NAMES[spec.law]
     assert float(cells['I']) == spec.inertia and float(cells['I_hat']) == spec.inertia_estimate
     assert int(cells['samples']) == QUICK_SAMPLES
     assert _close(cells['RMS error (mrad)'], figures['rms'], 3, 1e3)
@@ -474,14 +476,14 @@ def test_scenarios_are_the_brief_s():
     assert (runs['paper-fig5'].law, runs['paper-fig5'].inertia,
             runs['paper-fig5'].inertia_estimate) == ('pid', 0.36, 0.71)
     assert (runs['paper-fig6'].law, runs['paper-fig6'].inertia) == ('hinf', 0.36)
-    assert {(s.law, s.inertia, s.inertia_estimate) for s in experiment.SCENARIOS[
+    assert {(s.law, s.inertia, s.inertia_estimate) for s in scenarios.SCENARIOS[
         'mixsyn'].runs} == {('mixsyn', 0.36, 0.71), ('mixsyn', 0.71, 0.2), ('mixsyn', 0.71, 0.71)}
-    assert {(s.law, s.inertia, s.inertia_estimate) for s in experiment.SCENARIOS[
+    assert {(s.law, s.inertia, s.inertia_estimate) for s in scenarios.SCENARIOS[
         'paper-underestimated'].runs} == {('pid', 0.71, 0.2), ('hinf', 0.71, 0.2)}
     paper = [s for s in runs.values() if not s.name.startswith('allocation')]
-    assert {s.reference for s in paper} == {experiment.PAPER_REFERENCE}
+    assert {s.reference for s in paper} == {scenarios.PAPER_REFERENCE}
     assert all(s.acceleration_feedforward for s in runs.values())
-    modes = {s.allocation: s for s in experiment.SCENARIOS['allocation'].runs}
+    modes = {s.allocation: s for s in scenarios.SCENARIOS['allocation'].runs}
     assert set(modes) == {'two_norm', 'inf_norm', 'blend', 'preload'}
     assert modes['preload'].preload_force == 100.0 and modes['blend'].blend_weight == 0.5
     assert {(s.law, s.inertia, s.inertia_estimate) for s in modes.values()} == {
@@ -490,12 +492,12 @@ def test_scenarios_are_the_brief_s():
 
 def test_params_layer_over_the_configuration_files():
     spec = experiment.RUNS['allocation-preload']
-    merged = experiment.merged_parameters(
+    merged = scenarios.merged_parameters(
         [ROOT / 'config' / 'dualjoint.yaml', ROOT / 'config' / 'lockstep.yaml'],
         spec.node_params())
     assert merged['hydraulic_plant']['lockstep'] is True
     assert merged['hydraulic_plant']['use_sim_time'] is False
-    assert all(merged[node]['use_sim_time'] is True for node in experiment.NODES[1:])
+    assert all(merged[node]['use_sim_time'] is True for node in scenarios.NODES[1:])
     assert merged['force_allocator']['geometry.r'] == 0.05
     assert merged['force_allocator']['mode'] == 'preload'
     assert merged['force_allocator']['preload_force'] == 100.0
@@ -529,7 +531,7 @@ def test_a_process_that_dies_is_reported_and_the_others_are_stopped(tmp_path):
 @pytest.mark.parametrize('law, pole', [('pid', 5.0), ('hinf', 15.0)])
 def test_nominal_closed_loop_poles_are_the_designs_triple_pole(law, pole):
     # PID: poles placed at -p (eq. 17); lead: S has the denominator (s / omega_a + 1)^3 (eq. 21).
-    poles = experiment.closed_loop_poles(law, 0.71, 0.71, 5.0, 15.0)
+    poles = summary.closed_loop_poles(law, 0.71, 0.71, 5.0, 15.0)
     assert len(poles) == 3
     assert all(abs(p + pole) < 1e-3 * pole for p in poles), poles
 
@@ -544,6 +546,6 @@ def test_closed_loop_poles_agree_with_python_control():
     for law, controller in (('pid', pid), ('hinf', lead)):
         expected = sorted(control.feedback(controller / (inertia * s * s), 1).poles(),
                           key=lambda p: (p.real, p.imag))
-        poles = sorted(experiment.closed_loop_poles(law, inertia, estimate, 5.0, 15.0),
+        poles = sorted(summary.closed_loop_poles(law, inertia, estimate, 5.0, 15.0),
                        key=lambda p: (p.real, p.imag))
         assert poles == pytest.approx(expected, rel=1e-9)
