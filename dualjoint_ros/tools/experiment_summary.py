@@ -86,22 +86,21 @@ def summary_markdown(results, claims, command, quick):
 
 def closed_loop_poles(law, inertia, inertia_estimate, pid_pole, omega_a):
     """
-    Return the closed-loop poles of the linear loop C(s) / (I s^2) (numpy roots).
+    Return the closed-loop poles of C(s) / (I s^2) with control_design's C(s).
 
-    PID (eq. 17, triple pole p at I = I_hat): I s^3 + I_hat (3p s^2 + 3p^2 s + p^3); lead
-    (eq. 22): (I / omega_a) s^3 + 3 I s^2 + 3 I_hat omega_a s + I_hat omega_a^2.
+    PID of eq. (17) with its triple pole pid_pole at I = I_hat, or the lead of eq. (22) with
+    omega_a; the true inertia I may differ from the estimate I_hat.
     """
-    import numpy as np
+    import control
+
+    from dualjoint_ros.core.control_design import hinf_lead_design, pid_design, plant_model
     if law == 'pid':
-        p = pid_pole
-        coefficients = [inertia, inertia_estimate * 3 * p, inertia_estimate * 3 * p * p,
-                        inertia_estimate * p ** 3]
+        controller = pid_design(inertia_estimate, pid_pole)
     elif law == 'hinf':
-        coefficients = [inertia / omega_a, 3 * inertia, 3 * inertia_estimate * omega_a,
-                        inertia_estimate * omega_a ** 2]
+        controller = hinf_lead_design(inertia_estimate, omega_a)
     else:
         raise ValueError(f'law must be pid or hinf, got {law!r}')
-    return [complex(root) for root in np.roots(coefficients)]
+    return [complex(pole) for pole in control.feedback(controller * plant_model(inertia)).poles()]
 
 
 def _poles_text(poles):
