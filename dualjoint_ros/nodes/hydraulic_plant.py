@@ -19,20 +19,13 @@ command arrives.  Zero force unmarked is an ordinary command (it leaves the join
 While holding, joint/true_state is marked (header.frame_id ``valves_centred``) and
 /diagnostics says why, where the hold began and how far the joint is from there.
 
-In real-time mode (the default), like hardware, the simulated joint lives in real time and a
-sample is the state at its stamp.  The period after a sample is simulated as soon as the force
-command answering it arrives, up to the timer's next scheduled call, so the tick itself only
-publishes: the simulation is off the sensor-to-actuation path.  A tick that finds the
-simulation more than a quarter period behind it (no answer in time, a late timer) first
-simulates up to its own time (at most MAX_CATCH_UP s), so a late timer delays the samples but
-never slows the physics down against the reference.
+How the simulation is stepped in each mode, real time or lockstep: nodes/plant_stepping.py.
 """
 
 from collections import deque
 import math
 import random
 
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from dualjoint_ros.core.hydraulics import FORCE_MODELS
@@ -49,17 +42,16 @@ from dualjoint_ros.core.plant import (
 )
 from dualjoint_ros.core.signals import ActuatorReading, JointReading
 from dualjoint_ros.nodes.base import DualJointNode
-from dualjoint_ros.nodes.guarded_io import LOG_THROTTLE
 from dualjoint_ros.nodes.node_parameters import geometry_from, GEOMETRY_PARAMS, INPUT_TIMEOUT
+from dualjoint_ros.nodes.plant_stepping import LockstepStepping, RealTimeStepping
 from dualjoint_ros.nodes.process import run
-from dualjoint_ros.nodes.qos import CLOCK_QOS, SAMPLE_QOS
+from dualjoint_ros.nodes.qos import SAMPLE_QOS
 from msg_adapters import (
     actuator_reading_to_msg,
     force_command_from_msg,
     is_safe_output,
     joint_reading_to_msg,
     SAFE_OUTPUT,
-    stamp_from_ns,
     stamp_to_ns,
 )
 
@@ -77,10 +69,6 @@ FAULT_PARAMS = tuple(
         Param(f'fault.actuator_{index}.magnitude', 0.0,
               'Fraction of the command reached, for the fraction fault', '', low=0.0, high=1.0),
     ))
-
-LOCKSTEP_CHECK_PERIOD = 0.1  # s (wall): re-send / timeout check while lockstep waits
-MAX_CATCH_UP = 0.25  # s: a longer stall (a debugger, a suspended process) is not replayed
-TICK_SLACK = 0.25  # periods: a tick at most this far ahead of the simulation publishes it as is
 
 # Plant parameters applied live to the running simulation, which keeps its state.
 LIVE_PLANT = ('inertia', 'viscous_friction', 'coulomb_friction')
@@ -187,10 +175,7 @@ class HydraulicPlantNode(DualJointNode):
         self.command = (0.0, 0.0)
         self.command_safe = False  # the last command was a safe output: valves centred
         self.command_input = self.make_watchdog()
-        self.last_tick_ns = None
         self.period_ns = int(round(self.period * 1e9))
-        self.simulated_ns = None  # real time: the time the simulation has reached
-        self.next_tick_ns = None  # real time: the timer's next scheduled call
         self.timing = LoopTiming()
         self.link_random = random.Random(self.params['seed'])
         self.link_dropped = 0
@@ -202,14 +187,7 @@ class HydraulicPlantNode(DualJointNode):
         self.command_topic = self.subscribe(
             JointState, 'actuators/force_command', self.on_force_command).topic_name
         self.lockstep = self.params['lockstep']
-        if self.lockstep:
-            self.clock_publisher = self.create_publisher(Clock, '/clock', CLOCK_QOS)
-            self.sim_ns = 0
-            self.started = False
-            self.lockstep_timeouts = 0
-            self.create_timer(LOCKSTEP_CHECK_PERIOD, self.on_lockstep_check)
-        else:
-            self.timer = self.create_timer(self.period, self.on_timer)
+        self.stepping = (LockstepStepping if self.lockstep else RealTimeStepping)(self)
 
     def activate_node(self):
         """
@@ -217,9 +195,7 @@ class HydraulicPlantNode(DualJointNode):
 
         The time spent inactive is not simulated (valves centred, the simulation held).
         """
-        if self.lockstep and self.timing.stamp_ns is None:  # the first activation
-            self.step(self.period, self.period_ns)
-        self.simulated_ns = self.last_tick_ns = None
+        self.stepping.activate()
 
     def deactivate_node(self):
         """Inactive: valves centred (the hold) at once, until a fresh command; samples stop."""
@@ -261,12 +237,13 @@ class HydraulicPlantNode(DualJointNode):
             self.link_dropped += 1
             return
         delay = self.params['link.delay']
-        if delay > 0.0 and not self.lockstep:
+        if delay > 0.0 and self.stepping.delays_commands:
             self.delayed.append((self.now_ns() + int(delay * 1e9), stamp, command, safe))
             return
         self.accept_command(stamp, command, safe)
 
-    def _release_delayed(self, now):
+    def release_delayed(self, now):
+        """Take the delayed commands (link.delay) whose time has come by now."""
         while self.delayed and self.delayed[0][0] <= now:
             _, stamp, command, safe = self.delayed.popleft()
             self.accept_command(stamp, command, safe)
@@ -281,63 +258,7 @@ class HydraulicPlantNode(DualJointNode):
         self.command_input.arrived(now)
         if safe or not self.timing.answer(stamp, now):
             return
-        if self.lockstep:
-            self.started = True
-            self.sim_ns += self.period_ns
-            self.step(self.period, self.sim_ns + self.period_ns)
-        else:  # the answer is known: simulate the period up to the next tick now
-            self._simulate_until(self.next_tick_ns)
-
-    def on_timer(self):
-        """Real-time mode: publish the sample simulated up to now (catching up if behind)."""
-        now = self.now_ns()
-        if self.last_tick_ns is not None:
-            self.timing.tick(abs((now - self.last_tick_ns) * 1e-9 - self.period))
-        self.last_tick_ns = now
-        self._release_delayed(now)
-        if not self.timing.answered:
-            self.timing.miss()
-        if self.simulated_ns is None:
-            self.simulated_ns = now - self.period_ns
-        behind = now - self.simulated_ns > TICK_SLACK * self.period_ns
-        if behind or self.simulated_ns <= (self.timing.stamp_ns or 0):
-            self._simulate_until(now)
-        self.next_tick_ns = now + (self.timer.time_until_next_call() or self.period_ns)
-        self._send_new_sample(min(self.simulated_ns, now))
-
-    def _simulate_until(self, time_ns):
-        """Real time: advance the simulation to time_ns with the command held (watchdog)."""
-        elapsed = (time_ns - self.simulated_ns) * 1e-9
-        if elapsed <= 0.0:
-            return
-        # Stale or not as of the interval's start: a plant that stood still itself (its
-        # process not scheduled) could not take the commands meanwhile; that is no loss of
-        # commands, so it is not simulated as one (the next interval is, if none arrives).
-        self._advance(min(elapsed, MAX_CATCH_UP), self.simulated_ns)
-        self.simulated_ns = time_ns
-
-    def on_lockstep_check(self):
-        """Lockstep: re-send the first sample until the loop answers; report a stalled loop."""
-        if self.timing.answered:
-            return
-        if not self.started:
-            self.publish_sample(self.timing.stamp_ns)
-            return
-        waited = (self.now_ns() - self.timing.sent_ns) * 1e-9
-        if waited > self.params['lockstep_timeout']:
-            self.lockstep_timeouts += 1
-            self.timing.miss()
-            self.get_logger().warning(
-                f'lockstep: no force command for sample {self.timing.stamp_ns} ns after '
-                f'{waited:.2f} s; advancing without it (the run is no longer deterministic)',
-                throttle_duration_sec=LOG_THROTTLE)
-            self.sim_ns += self.period_ns
-            self.step(self.period, self.sim_ns + self.period_ns)
-
-    def step(self, elapsed, stamp_ns):
-        """Lockstep: advance the simulation by elapsed s, publish the sample stamped stamp_ns."""
-        self._advance(elapsed, self.now_ns())
-        self._send_new_sample(stamp_ns)
+        self.stepping.answered()
 
     def hold_reason(self, now_ns):
         """Return why the valves are centred at now_ns ('' when the command is obeyed)."""
@@ -345,12 +266,12 @@ class HydraulicPlantNode(DualJointNode):
             return 'stale commands'
         return 'safe output command' if self.command_safe else ''
 
-    def _advance(self, elapsed, as_of_ns):
+    def advance(self, elapsed, as_of_ns):
         """Simulate elapsed s with the command held, or holding if as_of_ns has a reason to."""
         command = self.command
         self.plant.advance(command[0], command[1], elapsed, bool(self.hold_reason(as_of_ns)))
 
-    def _send_new_sample(self, stamp_ns):
+    def send_new_sample(self, stamp_ns):
         """Publish the simulation's latest sample as the new sample stamped stamp_ns."""
         self.cycles += 1
         self.timing.sample(stamp_ns)
@@ -359,8 +280,7 @@ class HydraulicPlantNode(DualJointNode):
     def publish_sample(self, stamp_ns):
         """Publish the simulation's latest sample stamped stamp_ns (and /clock in lockstep)."""
         sample = self.plant.last_sample
-        if self.lockstep:
-            self.clock_publisher.publish(Clock(clock=stamp_from_ns(stamp_ns)))
+        self.stepping.before_sample(stamp_ns)
         self.timing.sent_ns = self.now_ns()
         dropout = not (math.isfinite(sample.measured_rho_1)
                        and math.isfinite(sample.measured_rho_2))
@@ -379,8 +299,7 @@ class HydraulicPlantNode(DualJointNode):
         """Report deadline hit rate, latency and jitter percentiles, and the command age."""
         values = {'sim_time_s': self.plant.time, 'lockstep': self.lockstep,
                   **self.timing.window()}
-        if self.lockstep:
-            values['lockstep_timeouts'] = self.lockstep_timeouts
+        self.stepping.report(values)
         if self.params['link.drop_fraction'] or self.params['link.delay']:
             values['link_dropped_commands'] = self.link_dropped
         age = self.command_input.age(now_ns)

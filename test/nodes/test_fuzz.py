@@ -486,7 +486,7 @@ def plant_harness(harness):
     node = harness.node
 
     def one_period():
-        node.simulated_ns = node.now_ns() - node.period_ns
+        node.stepping.simulated_ns = node.now_ns() - node.period_ns
     harness.before_tick = one_period
     return harness
 

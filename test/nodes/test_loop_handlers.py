@@ -55,7 +55,7 @@ def plant(make_node):
     clock = [start]
     node.now_ns = lambda: clock[0]
     # The timer's schedule as rcl keeps it: calls on the grid start + k * period.
-    node.timer.time_until_next_call = lambda: PERIOD_NS - (clock[0] - start) % PERIOD_NS
+    node.stepping.timer.time_until_next_call = lambda: PERIOD_NS - (clock[0] - start) % PERIOD_NS
     return node, clock
 
 
@@ -69,7 +69,7 @@ def test_plant_simulates_on_the_answer_and_a_sample_is_the_state_at_its_stamp(pl
     by_hand = _plant(node.params)  # same parameters, same noise seed
     start = clock[0]
 
-    node.on_timer()  # first sample: one period simulated from rest
+    node.stepping.on_timer()  # first sample: one period simulated from rest
     expected = by_hand.advance(0.0, 0.0, PERIOD_NS * 1e-9)
     assert states.sent[-1][:2] == (start, measured_lengths(expected))
 
@@ -81,12 +81,12 @@ def test_plant_simulates_on_the_answer_and_a_sample_is_the_state_at_its_stamp(pl
 
     clock[0] = start + PERIOD_NS + 50_000  # the tick, 50 us late, only publishes
     simulated_before = node.plant.time
-    node.on_timer()
+    node.stepping.on_timer()
     assert node.plant.time == simulated_before
     assert states.sent[-1][:2] == (start + PERIOD_NS, measured_lengths(expected))
 
     clock[0] = start + 2 * PERIOD_NS + 10_000  # no answer: a miss, simulated up to the tick
-    node.on_timer()
+    node.stepping.on_timer()
     expected = by_hand.advance(*COMMAND, (PERIOD_NS + 10_000) * 1e-9)
     assert states.sent[-1][:2] == (clock[0], measured_lengths(expected))
     assert (node.timing.hits, node.timing.misses) == (1, 1)
@@ -97,7 +97,7 @@ def test_plant_refuses_an_implausible_force_but_saturates_one_just_beyond_the_li
     node, clock = plant
     on_command = guarded(node, '/actuators/force_command')
     clock[0] += PERIOD_NS
-    node.on_timer()
+    node.stepping.on_timer()
     sample = node.timing.stamp_ns
     before = node.command
     on_command(force_command_to_msg(ForceCommand(1e6, 0.0), sample))
@@ -111,7 +111,7 @@ def test_plant_refuses_an_implausible_force_but_saturates_one_just_beyond_the_li
 def test_plant_builds_the_truth_only_while_something_subscribes(plant, context):
     node, clock = plant
     truth = Recorder(node.truth_publisher)
-    node.on_timer()
+    node.stepping.on_timer()
     assert truth.sent == []
     listener = rclpy.create_node('truth_listener', context=context)
     try:
@@ -121,7 +121,7 @@ def test_plant_builds_the_truth_only_while_something_subscribes(plant, context):
             assert time.monotonic() < deadline, 'the listener was never matched'
             time.sleep(0.01)
         clock[0] += PERIOD_NS
-        node.on_timer()
+        node.stepping.on_timer()
     finally:
         listener.destroy_node()
     sample = node.plant.last_sample
@@ -140,7 +140,7 @@ def test_plant_holds_on_a_safe_output_and_not_on_a_plain_zero_force_command(plan
     start = clock[0]
     for core in (node.plant, by_hand):
         core.reset(0.7, 0.4)  # moving at 0.4 rad/s
-    node.on_timer()
+    node.stepping.on_timer()
     by_hand.advance(0.0, 0.0, PERIOD_NS * 1e-9, valves_centred=True)  # no command yet: held
     assert node.plant.gamma == by_hand.gamma
 
@@ -149,7 +149,7 @@ def test_plant_holds_on_a_safe_output_and_not_on_a_plain_zero_force_command(plan
     by_hand.advance(0.0, 0.0, PERIOD_NS * 1e-9)
     assert not node.plant.valves_centred and node.plant.gamma == by_hand.gamma
     clock[0] = start + PERIOD_NS
-    node.on_timer()
+    node.stepping.on_timer()
     assert truth.sent[-1][0] == start + PERIOD_NS and truth.frames[-1] == ''
     level, message, values = node.diagnostic_report(clock[0])
     assert (level, values['valves_centred']) == ('OK', False)
@@ -157,7 +157,7 @@ def test_plant_holds_on_a_safe_output_and_not_on_a_plain_zero_force_command(plan
     clock[0] = start + PERIOD_NS + 200_000  # the allocator goes safe
     node.on_force_command(force_command_to_msg(ForceCommand(0.0, 0.0), clock[0], True))
     clock[0] = start + 2 * PERIOD_NS + 10_000  # a safe output answers no sample: the tick
-    node.on_timer()                            # simulates up to itself, holding
+    node.stepping.on_timer()                            # simulates up to itself, holding
     by_hand.advance(0.0, 0.0, (PERIOD_NS + 10_000) * 1e-9, valves_centred=True)
     assert node.plant.valves_centred and node.plant.gamma == by_hand.gamma
     assert node.plant.hold_angle == pytest.approx(by_hand.hold_angle, abs=0.0)
@@ -168,7 +168,7 @@ def test_plant_holds_on_a_safe_output_and_not_on_a_plain_zero_force_command(plan
     assert values['hold_angle_rad'] == by_hand.hold_angle
 
     clock[0] += 10_500_000_000  # no command for longer than input_timeout: stale
-    node.on_timer()
+    node.stepping.on_timer()
     level, message, values = node.diagnostic_report(clock[0])
     assert level == 'ERROR' and message.startswith('valves centred (joint held)')
     assert values['hold_reason'] == 'stale commands'
