@@ -8,7 +8,7 @@ infinity or a message its consumer must refuse.  A refused build leaves a reused
 was.
 """
 
-from msg_adapters.diagnostics import diagnostic_array, diagnostic_status
+from msg_adapters.diagnostics import diagnostic_array, diagnostic_status, node_statuses
 from msg_adapters.errors import MessageError
 from msg_adapters.joint_state import (
     ACTUATOR_NAMES,
@@ -34,6 +34,6 @@ __all__ = [
     'actuator_reading_from_msg', 'actuator_reading_to_msg', 'diagnostic_array',
     'diagnostic_status', 'effort_from_msg', 'effort_to_msg', 'force_command_from_msg',
     'force_command_to_msg', 'is_safe_output', 'is_valves_centred', 'joint_reading_from_msg',
-    'joint_reading_to_msg', 'reference_from_msg', 'reference_to_msg', 'stamp_from_ns',
-    'stamp_to_ns',
+    'joint_reading_to_msg', 'node_statuses', 'reference_from_msg', 'reference_to_msg',
+    'stamp_from_ns', 'stamp_to_ns',
 ]

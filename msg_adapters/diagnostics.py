@@ -1,4 +1,10 @@
-"""diagnostic_msgs/DiagnosticStatus from a level name, a message and key/values."""
+"""
+diagnostic_msgs/DiagnosticStatus from a level name, a message and key/values, and back.
+
+The nodes name their status by their full name (``/joint2/joint_controller``);
+``node_statuses`` finds a node's statuses in a DiagnosticArray by that name, as every tool that
+listens to /diagnostics does.
+"""
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_msgs.msg import Header
@@ -30,3 +36,15 @@ def diagnostic_status(name, hardware_id, level, message, values):
 def diagnostic_array(stamp_ns, statuses):
     """Wrap statuses into the DiagnosticArray published on /diagnostics."""
     return DiagnosticArray(header=Header(stamp=stamp_from_ns(stamp_ns)), status=list(statuses))
+
+
+def node_statuses(msg, name, namespace='/'):
+    """
+    Yield (status, key/values dict) of each status in a DiagnosticArray reported by node name.
+
+    name resolves as a ROS node name: absolute when it starts with '/', else in namespace.
+    """
+    full = name if name.startswith('/') else f'{namespace.rstrip("/")}/{name}'
+    for status in msg.status:
+        if status.name == full:
+            yield status, {kv.key: kv.value for kv in status.values}

@@ -42,6 +42,7 @@ from dualjoint_ros.tools.experiment_scenarios import (
 )
 from dualjoint_ros.tools.experiment_summary import write_summary
 from dualjoint_ros.tools.processes import ProcessGroup, raise_interrupt, write_params_file
+from msg_adapters import node_statuses
 
 RECORDED_TOPICS = ('joint/true_state', 'joint/reference', 'actuators/force_command',
                    'joint/effort_command', 'actuators/state', '/diagnostics', '/clock')
@@ -103,13 +104,12 @@ class Watcher:
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
 
     def _on_diagnostics(self, msg):
-        for status in msg.status:
-            if status.name.endswith(PLANT):
-                self.plant_values = {kv.key: kv.value for kv in status.values}
-                try:
-                    self.sim_time = max(self.sim_time, float(self.plant_values['sim_time_s']))
-                except (KeyError, ValueError):
-                    pass
+        for _, values in node_statuses(msg, PLANT):
+            self.plant_values = values
+            try:
+                self.sim_time = max(self.sim_time, float(values['sim_time_s']))
+            except (KeyError, ValueError):
+                pass
 
     def spin(self, seconds):
         """Process callbacks for about seconds (wall)."""

@@ -37,6 +37,7 @@ from msg_adapters import (
     force_command_from_msg,
     joint_reading_from_msg,
     MessageError,
+    node_statuses,
     reference_from_msg,
     stamp_to_ns,
 )
@@ -100,14 +101,13 @@ class LoopMonitor(Node):
 
     def on_diagnostics(self, msg):
         """Keep the latest key/values of every node, and the plant's timing while recording."""
-        plant = f'{self.get_namespace().rstrip("/")}/hydraulic_plant'
         for status in msg.status:
-            values = {kv.key: kv.value for kv in status.values}
-            self.diagnostics[status.name] = (status.level, status.message, values)
-            if self.recording and status.name == plant:
-                row = _timing_row(msg.header.stamp, values)
-                if row is not None:
-                    self.per_second.append(row)
+            self.diagnostics[status.name] = (status.level, status.message,
+                                             {kv.key: kv.value for kv in status.values})
+        for _, values in node_statuses(msg, 'hydraulic_plant', self.get_namespace()):
+            row = _timing_row(msg.header.stamp, values) if self.recording else None
+            if row is not None:
+                self.per_second.append(row)
 
 
 def _timing_row(stamp, values):

@@ -26,7 +26,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
 from dualjoint_ros.nodes.qos import LOOP_QOS
-from msg_adapters import MessageError, reference_to_msg
+from msg_adapters import MessageError, node_statuses, reference_to_msg
 
 _NS = 1_000_000_000
 
@@ -62,7 +62,8 @@ def _arguments(argv):
     parser.add_argument('--wait', type=float, default=0.0, metavar='S',
                         help='follow the controller diagnostics for up to S s')
     parser.add_argument('--controller', default='joint_controller',
-                        help='name of the controller node whose diagnostics to follow')
+                        help='name of the controller node whose diagnostics to follow (relative '
+                        "to this node's namespace, or absolute)")
     return parser.parse_args(argv)
 
 
@@ -70,13 +71,12 @@ class _ControllerReports:
     """The latest /diagnostics status of the controller node, by name."""
 
     def __init__(self, node, controller):
-        self.controller, self.latest = controller, None
+        self.controller, self.namespace, self.latest = controller, node.get_namespace(), None
         node.create_subscription(DiagnosticArray, '/diagnostics', self._keep, 10)
 
     def _keep(self, msg):
-        for status in msg.status:
-            if status.name.rsplit('/', 1)[-1] == self.controller:
-                self.latest = status
+        for status, _ in node_statuses(msg, self.controller, self.namespace):
+            self.latest = status
 
     def take(self):
         """Return the key/values and message of the latest report since the last take, or None."""

@@ -27,6 +27,7 @@ from dualjoint_ros.tools.benchmark.measurement import (
     commands,
     MeasuredProcessGroup,
 )
+from msg_adapters import node_statuses
 
 
 class DiagnosticsLog:
@@ -46,12 +47,11 @@ class DiagnosticsLog:
 
     def on_diagnostics(self, msg):
         """Keep each node's values; collect the plant's windows."""
-        for status in msg.status:
-            name = status.name.rsplit('/', 1)[-1]
-            values = {kv.key: kv.value for kv in status.values}
-            self.latest[name] = values
-            if name == 'hydraulic_plant':
-                self.plant_windows.append(values)
+        for name in SYSTEM_NODES:
+            for _, values in node_statuses(msg, name):
+                self.latest[name] = values
+                if name == 'hydraulic_plant':
+                    self.plant_windows.append(values)
 
     def spin(self, seconds):
         """Process callbacks for about seconds."""

@@ -70,6 +70,7 @@ from ros_helpers import wait_until
 pytestmark = pytest.mark.ros
 
 DEAD_S = 1.0
+RESTART_WAIT_S = 20.0  # a restarted node produces its first output within this (seen <= 6 s)
 WOUND_UP = 10.0  # N m: the sine needs at most 2 N m of torque; a larger integral is wind-up
 # Tracking back = within 20 mrad (10 % of the amplitude) for 0.5 s, outside machine stalls:
 # the normal envelope on the loaded test machine reaches 16 mrad.
@@ -128,6 +129,27 @@ def first_output_after(system, name, after_ns):
     return stamp(msgs[0]) if msgs else None
 
 
+def restart(system, name, back_after):
+    """
+    Restart node name; return (the restart's time, how many starts it took).
+
+    back_after(ns) is the node's first output after ns.  A process restarted after kill -9 was
+    seen twice in about 60 restarts to come up and never receive its input, the other nodes
+    and their publishers alive (Fast DDS's shared-memory transport with a SIGKILLed peer, a
+    known limit in docs/safety.md): one that has produced nothing after RESTART_WAIT_S is
+    stopped and started once more, and the table says so.
+    """
+    for attempt in (1, 2):
+        restarted = now_ns()
+        system.start(name)
+        if wait_until(lambda: back_after(restarted), RESTART_WAIT_S if attempt == 1 else 60):
+            return restarted, attempt
+        print(f'\n{name} restarted but produced nothing in {RESTART_WAIT_S:g} s: restarting '
+              f'it again; its last report: {last_reports(system, (name,))}')
+        system.processes.stop(system.nodes[name], signal.SIGKILL)
+    raise AssertionError(f'{name} never came back, restarted twice')
+
+
 def loop_closed_after(system, after_ns):
     """Return the first true-state stamp after after_ns with the plant obeying commands again."""
     return released_after(system, after_ns)
@@ -151,10 +173,8 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
         and 'holding' in entry[3], 2 * DIAGNOSTICS_PERIOD_S + 0.5)
     time.sleep(max(0.0, (killed + DEAD_S * 1e9 - now_ns()) * 1e-9))
     survivors = {other: system.nodes[other].poll() is None for other in others}
-    restarted = now_ns()
-    system.start(name)
-    assert wait_until(lambda: first_output_after(system, name, restarted), 60), \
-        f'{name} never came back'
+    restarted, restarts = restart(system, name, lambda after: first_output_after(
+        system, name, after))
     first_output = first_output_after(system, name, restarted)
     # The loop is closed again when the plant obeys force commands again (its valves were
     # centred): start-up of the process plus discovery by the nodes that consume its output.
@@ -232,7 +252,9 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
               held_note + (f'{hold_note(held)}; ' if safe else '')
               + (f'loop closed {ms(back_up - restarted):.0f} ms after the restart (start-up, '
                  f'discovery), tracking {ms(back - judged):.0f} ms later' if back
-                 else 'tracking never back'))
+                 else 'tracking never back')
+              + ('; restarted twice: the first restart never got its input' if restarts > 1
+                 else ''))
 
     assert all(survivors.values()), survivors
     assert alive, system.alive()
@@ -314,9 +336,8 @@ def test_kill_9_allocator_mid_move_the_plant_holds_the_joint_where_it_was(system
         return figures is not None and figures['ringing'] <= RUNG_OUT
 
     wait_until(rung_out, HOLD_OBSERVE_S[1] - HOLD_OBSERVE_S[0], 0.25)
-    restarted = now_ns()
-    system.start('force_allocator')
-    assert wait_until(lambda: released_after(system, restarted), 60), 'the loop never closed'
+    restarted, _ = restart(system, 'force_allocator',
+                           lambda after: released_after(system, after))
     system.caught_up(restarted)
 
     # The state at the kill: the last sample stamped before it (the probe may lag the plant

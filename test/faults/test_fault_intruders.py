@@ -120,7 +120,9 @@ def test_an_old_run_played_on_a_loop_input_is_ignored_and_named(system, topic):
               f'tracking RMS {1e3 * rms:.1f} mrad, max {1e3 * peak:.1f} mrad '
               f'(before: {1e3 * base_rms:.1f}, {1e3 * base_max:.1f})')
 
-    assert played[0] >= 0.8 * PLAY_S * PLAY_RATE_HZ, played[0]
+    # The player is a thread of the test process beside the probe: a loaded machine delays it
+    # (seen: 108 of 150 in CI).  Half the nominal count is still a sustained old run.
+    assert played[0] >= 0.5 * PLAY_S * PLAY_RATE_HZ, played[0]
     missing = [name for name, entry in reports.items() if entry is None]
     assert missing == [], f'no ERROR about another source on {topic} from {missing}'
     assert all(player in entry[3] for entry in reports.values()), \

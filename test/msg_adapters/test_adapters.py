@@ -45,6 +45,7 @@ from msg_adapters import (
     joint_reading_from_msg,
     joint_reading_to_msg,
     MessageError,
+    node_statuses,
     reference_from_msg,
     reference_to_msg,
     SAFE_OUTPUT,
@@ -797,3 +798,17 @@ def test_reference_with_too_many_points_is_refused():
         reference_from_msg(msg)
     msg.points = msg.points[:MAX_POINTS]
     assert len(reference_from_msg(msg).points) == MAX_POINTS
+
+
+def test_node_statuses_match_the_full_node_name_only():
+    """A node's statuses by its full name: a namesake in another namespace is not it."""
+    statuses = [diagnostic_status(name, 'dualjoint', 'OK', 'running', {'rate': 1.0})
+                for name in ('/joint_controller', '/joint2/joint_controller', '/hydraulic_plant')]
+    msg = diagnostic_array(NS, statuses)
+    assert [s.name for s, _ in node_statuses(msg, 'joint_controller')] == ['/joint_controller']
+    assert [s.name for s, _ in node_statuses(msg, 'joint_controller', '/joint2/')] == \
+        ['/joint2/joint_controller']
+    assert [s.name for s, _ in node_statuses(msg, '/joint2/joint_controller', '/other')] == \
+        ['/joint2/joint_controller']
+    (_, values), = node_statuses(msg, 'hydraulic_plant')
+    assert values == {'rate': '1'}

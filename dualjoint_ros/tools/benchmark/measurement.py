@@ -36,6 +36,7 @@ from dualjoint_ros.tools.benchmark.figures import (
     SYSTEM_NODES,
 )
 from dualjoint_ros.tools.processes import ProcessGroup, write_params_file
+from msg_adapters import node_statuses
 
 __all__ = ['child_environment', 'commands', 'DiagnosticsWatch', 'lockstep_available',
            'lockstep_params', 'lockstep_plant_rate', 'machine_info', 'MeasuredProcessGroup',
@@ -220,10 +221,8 @@ class DiagnosticsWatch:
     def on_diagnostics(self, msg):
         """Keep the watched node's window: node-clock end time, arrival time, key/values."""
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        for status in msg.status:
-            if status.name.rsplit('/', 1)[-1] != self.node_name:
-                continue
-            window = {key_value.key: _number(key_value.value) for key_value in status.values}
+        for status, values in node_statuses(msg, self.node_name):
+            window = {key: _number(value) for key, value in values.items()}
             window.update(end_ns=stamp, arrival_s=time.monotonic(),
                           ok=status.level == DiagnosticStatus.OK, message=status.message)
             self.windows.append(window)
