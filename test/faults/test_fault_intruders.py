@@ -114,9 +114,11 @@ def test_an_old_run_played_on_a_loop_input_is_ignored_and_named(system, topic):
           f'{sorted(name for name, entry in reports.items() if entry)}: '
           f'{next((entry[3] for entry in reports.values() if entry), "none")}; ignored '
           f'{ignored}')
+    first_counts = ', '.join(f'{name} ({count} in its first report)'
+                             for name, count in ignored.items())
     TABLE.add(f'old run played on {topic} (50 Hz, stamps 2-5 s old)',
               all(cleared.values()) and peak <= ENVELOPE, None, None, 0,
-              f'ignored by {", ".join(CONSUMERS[topic])} ({ignored}), ERROR naming the player; '
+              f'ignored by {first_counts}, ERROR naming the player; '
               f'tracking RMS {1e3 * rms:.1f} mrad, max {1e3 * peak:.1f} mrad '
               f'(before: {1e3 * base_rms:.1f}, {1e3 * base_max:.1f})')
 
