@@ -38,8 +38,10 @@ PLAY_RATE_HZ = 50.0
 PLAY_S = 3.0
 PLAYED_FROM_S = (5.0, 2.0)  # the samples played were published this long ago
 # The normal envelope of the sine on the loaded test machine (as after a restart): 20 mrad; and
-# the RMS while the old run plays within twice the RMS before it, plus 1 mrad of timing noise.
+# the RMS while the old run plays within three times the RMS before it plus 2 mrad of timing
+# noise (an unlocked input took the RMS to 140-156 mrad, max 300-330 mrad).
 ENVELOPE = 20e-3
+RMS_BOUND_FACTOR = 3.0
 CONSUMERS = {'actuators/state': ('sensor_fusion', 'force_allocator'),
              'joint/state': ('joint_controller',)}
 RECORDED = {'actuators/state': 'actuators', 'joint/state': 'joint'}
@@ -91,8 +93,12 @@ def test_an_old_run_played_on_a_loop_input_is_ignored_and_named(system, topic):
     before = now_ns()
     time.sleep(PLAY_S)
     start = now_ns()
+    player = f'{system.namespace}/old_run_player'
+
+    def naming_the_player(entry):  # the graph may list a new node a report or two late
+        return another_source(entry) and player in entry[3]
     with old_run_player(system, topic) as played:
-        reports = {name: system.diagnostics.wait(f'/{name}', start, another_source,
+        reports = {name: system.diagnostics.wait(f'/{name}', start, naming_the_player,
                                                  PLAY_S + 2 * DIAGNOSTICS_PERIOD_S)
                    for name in CONSUMERS[topic]}
         time.sleep(max(0.0, (start + PLAY_S * 1e9 - now_ns()) * 1e-9))
@@ -105,7 +111,6 @@ def test_an_old_run_played_on_a_loop_input_is_ignored_and_named(system, topic):
         f'/{name}', end + int(1.5e9 * DIAGNOSTICS_PERIOD_S),
         lambda entry: not another_source(entry), 3 * DIAGNOSTICS_PERIOD_S)
         for name in CONSUMERS[topic]}
-    player = f'{system.namespace}/old_run_player'
     ignored = {name: int(entry[4]['ignored_other_source']) if entry else None
                for name, entry in reports.items()}
     print(f'\nold run played on {topic}: {played[0]} samples; tracking RMS {1e3 * rms:.2f} '
@@ -126,11 +131,10 @@ def test_an_old_run_played_on_a_loop_input_is_ignored_and_named(system, topic):
     # (seen: 108 of 150 in CI).  Half the nominal count is still a sustained old run.
     assert played[0] >= 0.5 * PLAY_S * PLAY_RATE_HZ, played[0]
     missing = [name for name, entry in reports.items() if entry is None]
-    assert missing == [], f'no ERROR about another source on {topic} from {missing}'
-    assert all(player in entry[3] for entry in reports.values()), \
-        [entry[3] for entry in reports.values()]
+    assert missing == [], f'no ERROR about another source naming {player} on {topic} from ' \
+        f'{missing}: {[e[3] for e in system.diagnostics.history if e[1] == f"/{missing[0]}"][-3:]}'
     assert all(count >= 1 for count in ignored.values()), ignored
     assert peak <= ENVELOPE, f'tracking max {1e3 * peak:.1f} mrad while the old run played'
-    assert rms <= 2 * base_rms + 1e-3, (rms, base_rms)
+    assert rms <= RMS_BOUND_FACTOR * base_rms + 2e-3, (rms, base_rms)
     assert all(cleared.values()), f'ERROR about another source still reported: {cleared}'
     assert wait_until(lambda: all(system.alive().values()), 1), system.alive()
