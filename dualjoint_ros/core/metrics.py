@@ -162,12 +162,13 @@ class LoopTiming:
         """
         Return the diagnostic values of the window so far and start a new one.
 
-        Keys: deadline_hit_rate (hits / samples counted, 0 for none), deadline_misses, and,
+        Keys: samples (the samples counted: answered or replaced), deadline_hit_rate (hits /
+        samples, 0 for none), deadline_misses, and,
         where there was data, latency_p50_ms, latency_p99_ms, latency_max_ms and the same
         three of jitter (ms).
         """
         total = self.hits + self.misses
-        values = {'deadline_hit_rate': self.hits / total if total else 0.0,
+        values = {'samples': total, 'deadline_hit_rate': self.hits / total if total else 0.0,
                   'deadline_misses': self.misses}
         for name, data in (('latency', self.latencies), ('jitter', self.jitters)):
             if data:

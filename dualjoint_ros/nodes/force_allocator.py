@@ -60,6 +60,11 @@ def _settings(params):
         FAILED_ACTUATOR_CHOICES.index(params['failed_actuator']) - 1, params['fault.auto_detect'])
 
 
+def actuator_names(flags):
+    """Return the names ('actuator_1', 'actuator_2') of the actuators flagged in flags."""
+    return [f'actuator_{index + 1}' for index, flagged in enumerate(flags) if flagged]
+
+
 class ForceAllocatorNode(DualJointNode):
     """Split the commanded joint torque between the two actuators."""
 
@@ -181,14 +186,7 @@ class ForceAllocatorNode(DualJointNode):
 
     def detected_failures(self):
         """Return the names of the actuators the monitor has declared failed."""
-        return [f'actuator_{index + 1}' for index in (0, 1) if self.stage.health.failed[index]]
-
-    def failed_actuators(self):
-        """Return the failed actuators: declared by parameter or detected."""
-        failed = set(self.detected_failures()) if self.params['fault.auto_detect'] else set()
-        if self.params['failed_actuator'] != 'none':
-            failed.add(self.params['failed_actuator'])
-        return sorted(failed)
+        return actuator_names(self.stage.health.failed)
 
     def on_watchdog(self):
         """Send the safe output (valves centred) while the effort command is stale."""
@@ -213,7 +211,7 @@ class ForceAllocatorNode(DualJointNode):
         if self.command_input.is_stale(now_ns):
             return 'ERROR', ('safe output (valves centred): joint/effort_command stale or '
                              'never received'), values
-        failed_list = self.failed_actuators()
+        failed_list = actuator_names(self.stage.failed())
         if failed_list:
             values['failed_actuators'] = ', '.join(failed_list)
             values.update({f'fault_{index + 1}': reason

@@ -111,7 +111,7 @@ def test_loop_timing_window_counts_hits_misses_and_percentiles():
     timing.tick(1e-4)
     timing.tick(3e-4)
     window = timing.window()
-    assert set(window) == {'deadline_hit_rate', 'deadline_misses', 'latency_p50_ms',
+    assert set(window) == {'samples', 'deadline_hit_rate', 'deadline_misses', 'latency_p50_ms',
                            'latency_p99_ms', 'latency_max_ms', 'jitter_p50_ms',
                            'jitter_p99_ms', 'jitter_max_ms'}
     assert window['deadline_hit_rate'] == 0.75
@@ -141,7 +141,7 @@ def test_loop_timing_window_starts_a_new_window():
     timing.hit(5e-3)
     timing.tick(2e-4)
     timing.window()
-    assert timing.window() == {'deadline_hit_rate': 0.0, 'deadline_misses': 0}
+    assert timing.window() == {'samples': 0, 'deadline_hit_rate': 0.0, 'deadline_misses': 0}
     timing.miss()
     timing.miss()
     timing.hit(1e-3)

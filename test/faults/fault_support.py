@@ -40,6 +40,7 @@ NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocato
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
                         reliability=ReliabilityPolicy.RELIABLE)
 INPUT_TIMEOUT_NS = 50_000_000  # the default input_timeout of every node (config/dualjoint.yaml)
+SAMPLE_PERIOD_NS = 2_000_000  # the plant samples at 500 Hz
 WATCHDOG_PERIOD_NS = 10_000_000  # controller and allocator check their inputs every 10 ms
 DIAGNOSTICS_PERIOD_S = 1.0
 GEOMETRY = Geometry()  # the default geometry of config/dualjoint.yaml
@@ -517,21 +518,32 @@ def wait_tracking(system, bound=10e-3, hold_ns=500_000_000, timeout=10.0, requir
     Wait until the joint tracks again: abs(error) <= bound for hold_ns, outside stalls.
 
     Each live test starts with it, so that one test's aftermath (a joint that coasted away)
-    never counts against the next.  Returns the time it took (s), or None if the joint did
-    not track within timeout (an AssertionError instead when required).
+    never counts against the next.  The hold counts samples outside stalls (and their
+    settling), looked for over the last few seconds: a machine that stalls the loop every
+    few hundred ms leaves no clean half second of wall time, but still half a second of
+    samples.  Returns the time it took (s), or None if the joint did not track within timeout
+    (an AssertionError instead when required, with what it saw last).
     """
     start = time.monotonic()
+    needed = hold_ns // SAMPLE_PERIOD_NS  # the hold's samples, outside stalls
+    seen = {}
 
     def tracking():
         end = now_ns()
         system.caught_up(end)
-        begin = end - hold_ns
-        errors, _ = clean_errors(system, tracking_errors(system, begin, end), begin, end)
-        return len(errors) > 50 and all(abs(e) <= bound for _, e in errors)
+        begin = end - 8 * hold_ns
+        errors, stalls = clean_errors(system, tracking_errors(system, begin, end), begin, end)
+        recent = [e for s, e in errors if s >= end - 4 * hold_ns][-needed:]
+        seen.update(samples=len(recent), stalls=stalls,
+                    worst=max((abs(e) for e in recent), default=math.nan))
+        return len(recent) >= needed and seen['worst'] <= bound
     if wait_until(tracking, timeout, 0.2):
         return time.monotonic() - start
-    assert not required, \
-        f'the joint did not track the sine within {1e3 * bound:.0f} mrad for {timeout} s'
+    assert not required, (
+        f'the joint did not track the sine within {1e3 * bound:.0f} mrad for {timeout} s: '
+        f'last {seen.get("samples")} clean samples (of {needed} needed, {seen.get("stalls")} '
+        f'stalls) up to {1e3 * seen.get("worst", math.nan):.1f} mrad; last reports: '
+        f'{last_reports(system)}')
     return None
 
 
@@ -751,8 +763,8 @@ def plant_stalls(system, start_ns, end_ns):
     """
     stamps = plant_stamps(system, start_ns, end_ns)
     gaps = [b - a for a, b in zip(stamps, stamps[1:])]
-    period = 2_000_000
-    return max(gaps, default=0), sum(gap - period for gap in gaps if gap > 2 * period)
+    return max(gaps, default=0), sum(gap - SAMPLE_PERIOD_NS for gap in gaps
+                                     if gap > 2 * SAMPLE_PERIOD_NS)
 
 
 def plant_stamps(system, start_ns, end_ns=None):

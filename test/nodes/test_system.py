@@ -76,24 +76,34 @@ def system(tmp_path_factory):
 
 def test_samples_flow_at_the_plant_rate(system):
     """
-    The probe receives the plant's samples at its rate, the plant's own stalls left out.
+    The probe receives every sample the plant sends, and the plant sends at its rate.
 
-    The rate is counted over the samples' stamps (the plant's clock), less every gap longer
-    than 15 ms, 7 periods (the machine not scheduling the plant: seen in CI right after
-    start-up, when five processes import at once); a probe that misses samples here and there
-    falls short of it.
+    Counted per diagnostics window: the samples the plant reports it sent (answered or
+    replaced) against those the probe received stamped within that window; one sample at each
+    end of a window may fall on either side.  The plant's own rate is a property of the machine
+    (its timer is late when the machine does not schedule it: 400 Hz was seen in CI), so it is
+    bounded loosely over its stamps, gaps longer than 15 ms (7 periods) left out.
     """
     truth, period, stall = system['truth'], 2_000_000, 15_000_000
-    before = len(truth)
-    time.sleep(3.0)
-    stamps = [stamp_to_ns(msg.header.stamp) for msg in truth[before:]]
-    assert len(stamps) > 100, len(stamps)
+    reports = []
+
+    def keep(msg):
+        reports.extend((stamp_to_ns(msg.header.stamp), status.values) for status in msg.status
+                       if status.name == '/hydraulic_plant')
+    system['probe'].node.create_subscription(DiagnosticArray, '/diagnostics', keep, 50)
+    assert wait_until(lambda: len(reports) >= 4, 10), len(reports)
+    time.sleep(0.1)  # the samples up to the last report arrive
+    stamps = [stamp_to_ns(msg.header.stamp) for msg in list(truth)]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
-    stalled = sum(b - a - period for a, b in zip(stamps, stamps[1:]) if b - a > stall)
-    span = stamps[-1] - stamps[0] - stalled
-    rate = (len(stamps) - 1) / (span * 1e-9)
-    assert rate > 0.8 * 500.0, \
-        f'{rate:.0f} Hz received of 500 Hz ({stalled * 1e-6:.0f} ms of plant stalls left out)'
+    for (begin, _), (end, values) in zip(reports[1:4], reports[2:4]):
+        sent = int(next(kv.value for kv in values if kv.key == 'samples'))
+        received = sum(1 for s in stamps if begin < s <= end)
+        assert received >= sent - 2, f'{received} samples received of {sent} sent'
+        window = [s for s in stamps if begin < s <= end]
+        stalled = sum(b - a - period for a, b in zip(window, window[1:]) if b - a > stall)
+        rate = (len(window) - 1) / ((window[-1] - window[0] - stalled) * 1e-9)
+        assert rate > 0.5 * 500.0, \
+            f'{rate:.0f} Hz sent of 500 Hz ({stalled * 1e-6:.0f} ms of plant stalls left out)'
 
 
 def test_closed_loop_settles_a_step_within_one_milliradian(system):
