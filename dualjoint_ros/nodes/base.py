@@ -58,15 +58,19 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
     NODE_NAME = ''
     INACTIVE_OUTPUT = 'sends nothing'  # what the node's output is while it is not active
 
-    def __init__(self, node_name=None, **kwargs):
-        """Declare the parameters and start diagnostics; with autostart, go to active."""
+    def __init__(self, node_name=None, intra_process=None, **kwargs):
+        """
+        Declare the parameters and start diagnostics; with autostart, go to active.
+
+        intra_process: the process's IntraProcess delivery (the composed runner), or None.
+        """
         super().__init__(node_name or self.NODE_NAME, **kwargs)
         self.sim_time = self.get_parameter('use_sim_time').value
         self.configured = self.active = False
         self.refusal = ''  # why the last configure was refused
         self._configured_entities = []
         self._loop_timers = []
-        self._start_accounting()
+        self._start_accounting(intra_process)
         self._declare_parameters(extra=(AUTOSTART,))
         self.params = self.read_parameters(check=False)  # checked by on_configure
         self._start_diagnostics()
@@ -224,6 +228,7 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
             elif entity in self.timers:
                 self.destroy_timer(entity)
             elif entity in self.subscriptions:
+                self.unsubscribe_local(entity)
                 self.destroy_subscription(entity)
             elif entity in self.services:
                 self.destroy_service(entity)

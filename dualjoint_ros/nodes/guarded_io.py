@@ -5,7 +5,9 @@ A message the adapters refuse (MessageError) or a sample the core refuses (Input
 input: dropped, counted under the resolved topic name and logged, throttled.  Any other
 exception a handler raises is a defect of the handler, not of the message: counted apart,
 logged with its traceback (throttled), ERROR on /diagnostics (see node_diagnostics), and the
-node keeps running.  An output the adapters refuse to build (non-finite) is counted, never sent.
+node keeps running.  An output the adapters refuse to build (non-finite) is counted, never
+sent.  In the composed runner, messages between the process's nodes go by intra-process
+delivery (intra_process).
 """
 
 import traceback
@@ -25,7 +27,9 @@ LOG_THROTTLE = 2.0  # s between repeats of one log message
 class GuardedIO:
     """Mixin of DualJointNode: guarded subscriptions, checked publishing, their accounting."""
 
-    def _start_accounting(self):
+    def _start_accounting(self, intra_process=None):
+        self._intra_process = intra_process  # the process's IntraProcess, or None: DDS only
+        self._local = {}  # subscription -> its intra-process registration
         self._messages = {}
         self.dropped = {}
         self.last_drop = ''
@@ -40,7 +44,9 @@ class GuardedIO:
         Drops are counted under the resolved topic name (``subscription.topic_name``), as
         refused outputs are under ``publisher.topic_name``; any exception other than bad
         input is reported as a defect (:meth:`defect`), never counted as a drop.  While the
-        node is not active (lifecycle) its inputs are ignored.
+        node is not active (lifecycle) its inputs are ignored.  With intra-process delivery
+        the callback also takes the messages of the process's own publishers (see
+        intra_process).
         """
         subscription = None
 
@@ -53,8 +59,20 @@ class GuardedIO:
                 self.drop(topic if subscription is None else subscription.topic_name, error)
             except Exception as error:  # noqa: BLE001 - a defect, reported as such
                 self.defect(topic if subscription is None else subscription.topic_name, error)
-        subscription = self.create_subscription(msg_type, topic, guarded, qos)
+        if self._intra_process is None:
+            subscription = self.create_subscription(msg_type, topic, guarded, qos)
+            return subscription
+        resolved = self.resolve_topic_name(topic)
+        local, from_dds = self._intra_process.subscribe(resolved, guarded)
+        subscription = self.create_subscription(msg_type, topic, from_dds, qos)
+        self._local[subscription] = (resolved, local)
         return subscription
+
+    def unsubscribe_local(self, subscription):
+        """Stop the intra-process delivery to subscription (before it is destroyed)."""
+        registration = self._local.pop(subscription, None)
+        if registration is not None:
+            self._intra_process.unsubscribe(*registration)
 
     def subscribe_one_source(self, topic, handler):
         """
@@ -110,5 +128,8 @@ class GuardedIO:
             self.drop(publisher.topic_name, error)
             return False
         self._messages[publisher] = msg
-        publisher.publish(msg)
+        if self._intra_process is None:
+            publisher.publish(msg)
+        elif getattr(publisher, 'is_activated', True):  # a lifecycle publisher: only if active
+            self._intra_process.publish(publisher, msg)
         return True

@@ -2,7 +2,9 @@
 /diagnostics of a node: one status at 1 Hz on the steady clock, with the shared key/values.
 
 Every node reports its achieved rate, its drops, its defects (ERROR while they keep coming)
-and, if it has a watchdog, how late the watchdog ran; the node adds its own level, message and
+and, if it has a watchdog, how late the watchdog ran; in the composed runner, how each topic
+it publishes to nodes of its process went (intra-process, and over DDS while a subscriber
+outside listens); the node adds its own level, message and
 values (``diagnostic_report``).
 """
 
@@ -79,6 +81,10 @@ class NodeDiagnostics:
             values['watchdog_late_max_s'] = self._watchdog_lateness.take()
         if self.defects:
             values.update(defects=self.defects, last_defect=self.last_defect)
+        if self._intra_process is not None:
+            for topic, (local, dds) in self._intra_process.take_counts(
+                    [publisher.topic_name for publisher in self.publishers]).items():
+                values[f'transport {topic}'] = f'intra-process deliveries {local}, DDS sent {dds}'
         if self.source_locks:
             level, message = self._report_sources(level, message, values)
         if self.defects > self._defects_at_report:

@@ -1,7 +1,8 @@
 """
 Process start-up of dualjoint_ros executables: init, build the node(s), spin, stop cleanly.
 
-One class per executable; several for the composed runner, all on one EventsExecutor.  SIGINT
+One class per executable; several for the composed runner, all on one EventsExecutor, with
+intra-process delivery between them (intra_process: the spin loop dispatches it).  SIGINT
 and SIGTERM end the spin loop between callbacks (rclpy's own handlers are not installed: they
 shut the context down under a running callback), and the process exits with code 0.
 """
@@ -16,6 +17,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from dualjoint_ros.core.errors import ConfigurationError
+from dualjoint_ros.nodes.intra_process import IntraProcess
 
 __all__ = ['run', 'spin', 'StopRequest']
 
@@ -32,15 +34,23 @@ class StopRequest:
         self.requested = True
 
 
-def spin(nodes, stop):
-    """Spin nodes on one EventsExecutor until stop is requested; always clean up."""
+def spin(nodes, stop, intra_process=None):
+    """
+    Spin nodes on one EventsExecutor until stop is requested; always clean up.
+
+    With intra_process, what the callback of each turn published to the process's own nodes
+    is dispatched right after it (spin_once runs one callback).
+    """
     executor = EventsExecutor()
     for node in nodes:
         executor.add_node(node)
+    drain = intra_process.drain if intra_process is not None else (lambda: None)
     try:
+        drain()  # what the nodes published while they started
         # spin_once in a loop: EventsExecutor.spin() was seen not to return after shutdown.
         while not stop.requested and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+            drain()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -62,14 +72,21 @@ def _shut_down(node):
         print(f'{node.get_name()}: shutdown transition failed: {error!r}', file=sys.stderr)
 
 
-def run(node_classes, args=None):
-    """Entry point of an executable: init, build the node(s), refusing bad parameters, spin."""
+def run(node_classes, args=None, intra_process=False):
+    """
+    Entry point of an executable: init, build the node(s), refusing bad parameters, spin.
+
+    intra_process: deliver between the nodes without DDS (node classes taking an
+    ``intra_process`` argument: DualJointNode).
+    """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopRequest()
+    delivery = IntraProcess() if intra_process else None
+    extra = {'intra_process': delivery} if intra_process else {}
     nodes = []
     try:
         for node_class in node_classes:
-            nodes.append(node_class())
+            nodes.append(node_class(**extra))
     except (ConfigurationError, ParameterException) as error:
         name = node_classes[len(nodes)].__name__
         print(f'{name}: invalid parameter: {error}', file=sys.stderr)
@@ -79,4 +96,4 @@ def run(node_classes, args=None):
         sys.exit(1)
     for node in nodes:
         node.get_logger().info(f'{node.get_fully_qualified_name()} running')
-    spin(nodes, stop)
+    spin(nodes, stop, delivery)

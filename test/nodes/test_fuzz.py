@@ -106,8 +106,13 @@ ARRAYS = ('position', 'velocity', 'effort')
 
 
 def read(kind, msg):
-    """Read msg as its consumer does (stamp, then content); MessageError if refused."""
-    stamp_to_ns(msg.header.stamp)
+    """
+    Read msg as its consumer does (stamp, then content); MessageError if refused.
+
+    A trajectory reads its own stamp, where 0 means "on receipt" (docs/trajectories.md).
+    """
+    if kind != 'reference':
+        stamp_to_ns(msg.header.stamp)
     return READERS[kind](msg)
 
 

@@ -22,6 +22,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dualjoint_ros.core.closed_loop import simulate
 from dualjoint_ros.core.trajectory import ReferenceProfile
+from dualjoint_ros.tools.lifecycle import LifecycleClient
 from msg_adapters import is_valves_centred, joint_reading_from_msg, stamp_to_ns
 
 pytestmark = pytest.mark.ros
@@ -315,18 +316,33 @@ def test_second_namespaced_instance_runs_without_crosstalk(processes, domain_id)
 WINDOW = (4_000_000_000, 8_000_000_000)  # ns of simulated time compared between two runs
 
 
-def _lockstep_run(tmp_path, label):
+def _lockstep_run(tmp_path, label, composed=False):
+    """
+    Return {stamp: true state} of a lockstep sine run, separate processes or composed.
+
+    The plant waits unconfigured (autostart false) until the probe is there: configured, its
+    truth publisher discovered, then activated, so the probe sees the run from its start (a
+    composed lockstep loop runs 4 s of simulated time before a probe would discover it).
+    """
     domain = next_domain_id()
     processes = Processes(domain, tmp_path)
     probe = Probe(domain)
     try:
         truth = probe.collect(JointState, 'joint/true_state', RECORD_QOS)
-        sine = tmp_path / f'{label}_sine.yaml'
-        sine.write_text('reference_generator:\n  ros__parameters:\n    profile: sine\n')
-        for name in NODES:
-            processes.start(name, '--params-file', CONFIG, '--params-file',
-                            str(ROOT / 'config' / 'lockstep.yaml'), '--params-file', str(sine),
-                            label=f'{label}_{name}')
+        settings = tmp_path / f'{label}_sine.yaml'
+        settings.write_text('reference_generator:\n  ros__parameters:\n    profile: sine\n'
+                            'hydraulic_plant:\n  ros__parameters:\n    autostart: false\n')
+        params = ('--params-file', CONFIG, '--params-file', str(ROOT / 'config' / 'lockstep.yaml'),
+                  '--params-file', str(settings))
+        for name in ('system',) if composed else NODES:
+            processes.start(name, *params, label=f'{label}_{name}')
+        client = LifecycleClient(probe.node, executor=probe.executor, timeout=30.0)
+        states = client.wait_for_state(['/hydraulic_plant'], 'unconfigured', 60)
+        assert states == {'/hydraulic_plant': 'unconfigured'}, states
+        assert client.change_state('/hydraulic_plant', 'configure')
+        assert wait_until(lambda: probe.node.count_publishers('/joint/true_state') > 0, 30)
+        time.sleep(0.5)  # the match, seen from the plant's side too
+        assert client.change_state('/hydraulic_plant', 'activate')
         assert wait_until(lambda: truth and stamp_to_ns(truth[-1].header.stamp) > WINDOW[1],
                           120), len(truth)
         samples = {stamp_to_ns(msg.header.stamp): tuple(msg.position) + tuple(msg.velocity)
@@ -338,14 +354,20 @@ def _lockstep_run(tmp_path, label):
         processes.stop_all()
 
 
-def test_lockstep_runs_repeat_sample_for_sample_and_track_the_sine(tmp_path):
-    """Two lockstep runs of the nodes agree sample for sample, and with the core's chain."""
-    first = _lockstep_run(tmp_path, 'first')
-    second = _lockstep_run(tmp_path, 'second')
+def test_lockstep_runs_repeat_sample_for_sample_in_both_layouts_and_track_the_sine(tmp_path):
+    """
+    Lockstep runs agree sample for sample: separate processes, composed, the core's chain.
+
+    The composed runner delivers between its nodes in the process (intra_process), the
+    separate layout over DDS: the same trajectory, bit for bit.
+    """
+    first = _lockstep_run(tmp_path, 'separate')
+    second = _lockstep_run(tmp_path, 'composed', composed=True)
     common = sorted(set(first) & set(second))
     assert len(common) > 1800, f'only {len(common)} of 2000 samples received in both runs'
     differing = [stamp for stamp in common if first[stamp] != second[stamp]]
-    assert differing == [], f'{len(differing)} of {len(common)} samples differ'
+    assert differing == [], f'{len(differing)} of {len(common)} samples differ between the ' \
+        f'layouts, first at {differing[0] if differing else None} ns'
     period = 2_000_000
     assert all(stamp % period == 0 for stamp in common)
     # The same stages chained in one process (closed_loop.simulate, config/dualjoint.yaml's

@@ -1,0 +1,120 @@
+"""
+Intra-process delivery between the nodes of one process (the composed runner), without DDS.
+
+The counterpart of rclcpp's intra-process communication.  A message a node publishes on a topic
+that nodes of the same process subscribe to is handed to their subscription callbacks by the
+process's spin loop (``drain``, after the callback that published it has returned: never
+nested inside a publish), in the order of publication, the latest message winning per
+subscription (depth 1, as LOOP_QOS).  The object is handed over as it is, not copied:
+handlers read a message during their call and keep none of it.
+
+DDS still carries every topic to subscribers in other processes: a publisher serialises and
+sends over DDS only while it is matched with more subscriptions than the process has on its
+topic (a ``ros2 topic echo``, the recorder, a node started separately); every loop topic is
+volatile, so a subscriber that joins later misses nothing it would have had.  What DDS then
+also delivers to the process's own subscriptions (its own message, back) is recognised by its
+header stamp and dropped; messages from publishers in other processes pass as before.  The ROS
+graph is the same as without it: every node, publisher and subscription exists in DDS.
+"""
+
+from collections import deque
+
+from msg_adapters import stamp_to_ns
+
+__all__ = ['IntraProcess']
+
+ECHO_MEMORY = 256  # stamps sent over DDS remembered per topic (0.25 s at 1 kHz) to drop echoes
+
+
+class _LocalSubscription:
+    """One subscription callback of the process, with its pending message (depth 1)."""
+
+    __slots__ = ('callback', 'pending', 'queued')
+
+    def __init__(self, callback):
+        self.callback = callback
+        self.pending = None
+        self.queued = False
+
+
+class _Counts:
+    """Deliveries of one topic to local subscriptions, and messages sent over DDS, since a take."""
+
+    __slots__ = ('local', 'dds')
+
+    def __init__(self):
+        self.local = self.dds = 0
+
+
+class IntraProcess:
+    """The delivery of one process: topics with local subscriptions, the queue to dispatch."""
+
+    def __init__(self):
+        """Start with no local subscription and nothing queued."""
+        self._subscriptions = {}  # resolved topic -> [_LocalSubscription]
+        self._echoes = {}  # resolved topic -> stamps (ns) of our messages sent over DDS
+        self._counts = {}  # resolved topic -> _Counts
+        self._queue = deque()
+
+    def subscribe(self, topic, callback):
+        """
+        Register callback for the messages published on topic (resolved name) in this process.
+
+        Returns (local, from_dds): the registration, to pass to ``unsubscribe``, and the filter
+        to put before callback on the DDS subscription: it drops the process's own messages.
+        """
+        local = _LocalSubscription(callback)
+        self._subscriptions.setdefault(topic, []).append(local)
+        echoes = self._echoes.setdefault(topic, deque(maxlen=ECHO_MEMORY))
+
+        def from_dds(msg):
+            if echoes and stamp_to_ns(msg.header.stamp) in echoes:
+                return  # our own message, delivered already
+            callback(msg)
+        return local, from_dds
+
+    def unsubscribe(self, topic, local):
+        """Stop delivering to a registration of ``subscribe`` (its subscription destroyed)."""
+        local.callback = None
+        subscriptions = self._subscriptions.get(topic, [])
+        if local in subscriptions:
+            subscriptions.remove(local)
+
+    def publish(self, publisher, msg):
+        """Hand msg to the process's subscriptions of its topic; over DDS if others listen."""
+        topic = publisher.topic_name
+        subscriptions = self._subscriptions.get(topic, ())
+        counts = self._counts.get(topic)
+        if counts is None:
+            counts = self._counts[topic] = _Counts()
+        for local in subscriptions:
+            local.pending = msg
+            if not local.queued:
+                local.queued = True
+                self._queue.append(local)
+        counts.local += len(subscriptions)
+        if publisher.get_subscription_count() > len(subscriptions):
+            if subscriptions:
+                self._echoes[topic].append(stamp_to_ns(msg.header.stamp))
+            publisher.publish(msg)
+            counts.dds += 1
+
+    def drain(self):
+        """Dispatch every queued message, in order, including those published meanwhile."""
+        queue = self._queue
+        while queue:
+            local = queue.popleft()
+            local.queued = False
+            msg, local.pending = local.pending, None
+            if local.callback is not None:
+                local.callback(msg)
+
+    def take_counts(self, topics):
+        """Return {topic: (local deliveries, sent over DDS)} since the last take; reset them."""
+        taken = {}
+        for topic in topics:
+            counts = self._counts.get(topic)
+            if counts is not None:
+                taken[topic] = (counts.local, counts.dds)
+                counts.local = counts.dds = 0
+        return taken
