@@ -107,12 +107,12 @@ class Probe:
         while self._running:
             self.executor.spin_once(timeout_sec=0.05)
 
-    def collect(self, msg_type, topic, qos=None):
-        """Subscribe and return the list the messages are appended to."""
+    def collect(self, msg_type, topic, qos=None, raw=False):
+        """Subscribe and return the list the messages (serialized ones if raw) are appended to."""
         from dualjoint_ros.nodes.qos import LOOP_QOS
 
         received = []
-        self.node.create_subscription(msg_type, topic, received.append, qos or LOOP_QOS)
+        self.node.create_subscription(msg_type, topic, received.append, qos or LOOP_QOS, raw=raw)
         return received
 
     def publisher(self, msg_type, topic, qos=None):

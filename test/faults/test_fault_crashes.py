@@ -107,7 +107,10 @@ GOES_ERROR = {'sensor_fusion': ('joint_controller', 'force_allocator'),
               'reference_generator': (),
               'hydraulic_plant': ('joint_controller', 'force_allocator')}
 # A lost reference is no reason to let go: the controller holds it (WARN), nothing goes safe.
-REFERENCE_HELD_BAND = 0.01  # rad: the joint, slow at the kill, stays this close to where it was
+# rad: the joint, slow at the kill, stays this close to where it was: 1.6 mrad seen on a quiet
+# machine, 10.2 mrad once in CI (the loaded machine's tracking envelope reaches 16 mrad, as
+# BACK_BOUND says); a joint let go coasts on by hundreds of mrad (0.59 rad before the hold).
+REFERENCE_HELD_BAND = 0.02
 ORDER = ('sensor_fusion', 'joint_controller', 'force_allocator', 'reference_generator',
          'hydraulic_plant')
 
