@@ -45,7 +45,7 @@ from dualjoint_ros.nodes.base import DualJointNode
 from dualjoint_ros.nodes.node_parameters import geometry_from, GEOMETRY_PARAMS, INPUT_TIMEOUT
 from dualjoint_ros.nodes.plant_stepping import LockstepStepping, RealTimeStepping
 from dualjoint_ros.nodes.process import run
-from dualjoint_ros.nodes.qos import SAMPLE_QOS
+from dualjoint_ros.nodes.qos import LOCKSTEP_SAMPLE_QOS, SAMPLE_QOS
 from msg_adapters import (
     actuator_reading_to_msg,
     force_command_from_msg,
@@ -180,13 +180,14 @@ class HydraulicPlantNode(DualJointNode):
         self.link_random = random.Random(self.params['seed'])
         self.link_dropped = 0
         self.delayed = deque()
+        self.lockstep = self.params['lockstep']
+        sample_qos = LOCKSTEP_SAMPLE_QOS if self.lockstep else SAMPLE_QOS
         self.state_publisher = self.create_lifecycle_publisher(
-            JointState, 'actuators/state', SAMPLE_QOS)
+            JointState, 'actuators/state', sample_qos)
         self.truth_publisher = self.create_lifecycle_publisher(
-            JointState, 'joint/true_state', SAMPLE_QOS)
+            JointState, 'joint/true_state', sample_qos)
         self.command_topic = self.subscribe(
             JointState, 'actuators/force_command', self.on_force_command).topic_name
-        self.lockstep = self.params['lockstep']
         self.stepping = (LockstepStepping if self.lockstep else RealTimeStepping)(self)
 
     def activate_node(self):

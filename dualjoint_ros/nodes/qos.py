@@ -6,12 +6,17 @@ sample on one host, with keep-last depth 1 so that a late sample is replaced, ne
 The plant's sample publishers keep the last SAMPLE_HISTORY samples for resending: with a
 history of one, a sample a reader lost in transport (seen once under load) is replaced by the
 next before it can be resent.  Readers keep depth 1; a resent sample reaching a node after a
-newer one is answered with its own (old) stamp, which the plant ignores.
+newer one is answered with its own (old) stamp, which the plant ignores.  A lockstep plant
+keeps LOCKSTEP_SAMPLE_HISTORY samples instead: its loop outruns real time, and a reader outside
+it (a recorder, a test's probe) that the machine stood still for seconds gets what it missed
+resent (a recorder stopped 3 s into a composed lockstep run: 1011 of 2001 samples with 10 kept,
+2001 with 5000).
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['CLOCK_QOS', 'DIAGNOSTICS_QOS', 'LOOP_QOS', 'SAMPLE_HISTORY', 'SAMPLE_QOS']
+__all__ = ['CLOCK_QOS', 'DIAGNOSTICS_QOS', 'LOCKSTEP_SAMPLE_HISTORY', 'LOCKSTEP_SAMPLE_QOS',
+           'LOOP_QOS', 'SAMPLE_HISTORY', 'SAMPLE_QOS']
 
 LOOP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -19,6 +24,10 @@ LOOP_QOS = QoSProfile(
 SAMPLE_HISTORY = 10
 SAMPLE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_HISTORY,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+LOCKSTEP_SAMPLE_HISTORY = 5000  # 10 s of simulated time at 500 Hz
+LOCKSTEP_SAMPLE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_SAMPLE_HISTORY,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS_QOS = 10
 CLOCK_QOS = 10

@@ -41,13 +41,14 @@ from dualjoint_ros.tools.experiment_scenarios import (
     SCENARIOS,
 )
 from dualjoint_ros.tools.experiment_summary import write_summary
+from dualjoint_ros.tools.lifecycle import LifecycleClient, LifecycleError
 from dualjoint_ros.tools.processes import ProcessGroup, raise_interrupt, write_params_file
 from msg_adapters import node_statuses
 
 RECORDED_TOPICS = ('joint/true_state', 'joint/reference', 'actuators/force_command',
                    'joint/effort_command', 'actuators/state', '/diagnostics', '/clock')
 PLANT = 'hydraulic_plant'
-LAST_NODE = 'joint_controller'  # started once the recorder hears the others
+LAST_NODE = 'joint_controller'  # started last, activated once the recorder hears it
 NS = 1_000_000_000
 STOP_MARGIN = 0.02  # s: run this much simulated time past the duration before stopping
 START_TIMEOUT = 90.0  # s (wall) for the processes to appear in the ROS graph
@@ -204,24 +205,64 @@ def _wait_for_graph(watcher, group, names, timeout=START_TIMEOUT):
         watcher.spin(0.1)
 
 
-def _recorder_counts(group):
-    """Return {topic: messages} from the recorder's latest progress line (empty before one)."""
+def _recorder_progress(group):
+    """
+    Return ({topic: messages}, {topic: publishers}) from the recorder's latest progress line.
+
+    Both are empty before its first line.
+    """
     for line in reversed((group.log_dir / 'recorder.log').read_text().splitlines()):
         if line.startswith('[recorder]') and ' messages ' in line:
-            items = line.split(' messages ')[1].split()
-            return {name: int(count) for name, _, count in
-                    (item.partition('=') for item in items if '=' in item)}
-    return {}
+            counts, _, matched = line.split(' messages ')[1].partition(';  publishers ')
+            return tuple({name: int(count) for name, _, count in
+                          (item.partition('=') for item in text.split() if '=' in item)}
+                         for text in (counts, matched))
+    return {}, {}
 
 
-def _wait_for_recorder(watcher, group, topics, timeout=START_TIMEOUT):
+def _wait_for_recorder(watcher, group, topics=(), publishers=(), timeout=START_TIMEOUT):
+    """Wait until the recorder has messages on topics and a publisher matched on publishers."""
     deadline = time.monotonic() + timeout
-    while not all(_recorder_counts(group).get(topic, 0) > 0 for topic in topics):
+
+    def ready():
+        counts, matched = _recorder_progress(group)
+        return (all(counts.get(topic, 0) > 0 for topic in topics)
+                and all(matched.get(topic, 0) > 0 for topic in publishers))
+    while not ready():
         group.check_alive()
         if time.monotonic() > deadline:
-            raise ExperimentError(f'the recorder received nothing on {", ".join(topics)} '
-                                  f'within {timeout:.0f} s; logs in {group.log_dir}')
+            raise ExperimentError(
+                f'the recorder received nothing on {", ".join(topics or publishers)} within '
+                f'{timeout:.0f} s; logs in {group.log_dir}')
         watcher.spin(0.1)
+
+
+def _start_last_node(watcher, group, params):
+    """
+    Start LAST_NODE and activate it once the recorder hears its output (lifecycle).
+
+    It starts unconfigured (autostart false); configured, its publishers exist; activated
+    only after the recorder has matched its joint/effort_command, so that the bag holds its
+    first torque (a torque sent before the match is lost to the recorder, the run incomplete).
+    """
+    group.start(LAST_NODE, [*_command(LAST_NODE), '--ros-args', *params,
+                            '-p', 'autostart:=false'])
+    lifecycle = LifecycleClient(watcher.node, spin=watcher.spin, timeout=STALL_TIMEOUT)
+    name = f'/{LAST_NODE}'
+    states = lifecycle.wait_for_state([name], 'unconfigured', START_TIMEOUT)
+    if states[name] != 'unconfigured':
+        raise ExperimentError(f'{LAST_NODE} did not start: {states[name]}; logs in '
+                              f'{group.log_dir}')
+    for transition in ('configure', 'activate'):
+        if transition == 'activate':
+            _wait_for_recorder(watcher, group, publishers=('joint/effort_command',))
+        try:
+            done = lifecycle.change_state(name, transition)
+        except LifecycleError as error:
+            raise ExperimentError(f'{LAST_NODE}: {error}; logs in {group.log_dir}') from None
+        if not done:
+            raise ExperimentError(f'{LAST_NODE} refused to {transition}; its log:\n'
+                                  f'{group.tail(LAST_NODE)}')
 
 
 def _simulate(spec, duration, period_ns, run_dir, first_domain, progress):
@@ -245,15 +286,15 @@ def _simulate(spec, duration, period_ns, run_dir, first_domain, progress):
                                  '--ros-args', '-p', 'use_sim_time:=true'])
         # The controller last.  Until it runs the plant re-sends its first sample every
         # 0.1 s and the reference generator its first reference (the loop cannot answer):
-        # once the recorder has received both, the controller starts the run, and its first
-        # torque waits for the next re-sent sample, time enough for the recorder to match it.
+        # once the recorder has received both and hears the controller, the controller is
+        # activated and answers the next re-sent sample.
         early = tuple(node for node in NODES if node != LAST_NODE)
         for node in early:
             group.start(node, [*_command(node), '--ros-args', *params])
         _wait_for_graph(watcher, group, ('recorder', *early))
         _wait_for_recorder(watcher, group, ('joint/true_state', 'actuators/state', '/clock',
                                             'joint/reference'))
-        group.start(LAST_NODE, [*_command(LAST_NODE), '--ros-args', *params])
+        _start_last_node(watcher, group, params)
         last_time, last_advance = 0.0, time.monotonic()
         first_advance = None
         while watcher.sim_time < duration + STOP_MARGIN:

@@ -49,10 +49,15 @@ class LifecycleError(RuntimeError):
 class LifecycleClient:
     """Calls of the lifecycle services of other nodes, made from one (spun here) node."""
 
-    def __init__(self, node, executor=None, timeout=10.0):
-        """Use node for the clients; spin executor (or a private one) while waiting."""
+    def __init__(self, node, spin=None, timeout=10.0):
+        """
+        Use node for the clients; while waiting call spin(seconds).
+
+        spin lets the node's callbacks run: by default rclpy.spin_once on node; time.sleep
+        when another thread spins it; an owner's own spin function otherwise.
+        """
         self.node, self.timeout = node, timeout
-        self.executor = executor
+        self._spin = spin or (lambda seconds: rclpy.spin_once(node, timeout_sec=seconds))
         self._clients = {}
 
     def nodes(self):
@@ -90,12 +95,6 @@ class LifecycleClient:
             self.node.destroy_client(self._clients.pop((node_name, service)))
             raise
         return future.result()
-
-    def _spin(self, timeout):
-        if self.executor is None:
-            rclpy.spin_once(self.node, timeout_sec=timeout)
-        else:
-            time.sleep(timeout)  # spun by its owner in another thread
 
     def get_state(self, node_name, timeout=None):
         """Return the label of node_name's current state."""

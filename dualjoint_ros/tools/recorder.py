@@ -173,6 +173,11 @@ class Recorder(Node):
         """Return {topic as given: messages written}."""
         return {name: self.bag.counts[c.id] for name, c in self.connections.items()}
 
+    def publishers(self):
+        """Return {topic as given: publishers matched}: whom the recorder hears."""
+        return {name: subscription.get_publisher_count()
+                for name, subscription in self.subscriptions_by_name.items()}
+
 
 # -- command line -------------------------------------------------------------------------------
 def _positive(text):
@@ -218,10 +223,12 @@ def _check_arguments(parser, args):
         parser.error(f'output: parent directory {args.output.parent} does not exist')
 
 
-def _progress_line(elapsed, counts):
+def _progress_line(elapsed, counts, publishers):
+    """Return the progress line: messages per topic; after 'publishers', those matched."""
     total = sum(counts.values())
     per_topic = '  '.join(f'{name}={count}' for name, count in counts.items())
-    return f'[recorder] {elapsed:6.1f} s  {total} messages  {per_topic}'
+    matched = '  '.join(f'{name}={count}' for name, count in publishers.items())
+    return f'[recorder] {elapsed:6.1f} s  {total} messages  {per_topic};  publishers  {matched}'
 
 
 def summary_lines(bag, recorder, elapsed):
@@ -268,7 +275,8 @@ def _spin(executor, recorder, bag, args, stop):
             bag.checkpoint()
             next_flush = max(next_flush + args.flush_period, now)
         if now >= next_report:
-            print(_progress_line(now - started, recorder.counts()), flush=True)
+            print(_progress_line(now - started, recorder.counts(), recorder.publishers()),
+                  flush=True)
             next_report += PROGRESS_PERIOD
     if stop.requested:
         _drain(executor, recorder)

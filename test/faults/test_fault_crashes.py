@@ -107,9 +107,10 @@ GOES_ERROR = {'sensor_fusion': ('joint_controller', 'force_allocator'),
               'reference_generator': (),
               'hydraulic_plant': ('joint_controller', 'force_allocator')}
 # A lost reference is no reason to let go: the controller holds it (WARN), nothing goes safe.
-# rad: the joint, slow at the kill, stays this close to where it was: 1.6 mrad seen on a quiet
-# machine, 10.2 mrad once in CI (the loaded machine's tracking envelope reaches 16 mrad, as
-# BACK_BOUND says); a joint let go coasts on by hundreds of mrad (0.59 rad before the hold).
+# rad: the joint, slow at the kill, stays this close to where it was, outside the loop's
+# stalls: 1.6 mrad seen on a quiet machine, 10.2 mrad once in CI (the loaded machine's tracking
+# envelope reaches 16 mrad, as BACK_BOUND says; 38.9 mrad once with its stalls counted); a
+# joint let go coasts on by hundreds of mrad (0.59 rad before the hold).
 REFERENCE_HELD_BAND = 0.02
 ORDER = ('sensor_fusion', 'joint_controller', 'force_allocator', 'reference_generator',
          'hydraulic_plant')
@@ -207,8 +208,13 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
         safe = held_from(system, killed, restarted)
     reference_hold = None  # with the reference generator dead: how far the held joint moved
     if name == 'reference_generator':
+        # Outside the loop's stalls (and their settling), as every tracking bound here: a
+        # stalled loop leaves the plant on its last force, which no controller can prevent.
         outage = in_window(system['truth'], killed, restarted)
-        reference_hold = max(abs(msg.position[0] - outage[0].position[0]) for msg in outage)
+        moved, hold_stalls = clean_errors(
+            system, [(stamp(msg), msg.position[0] - outage[0].position[0]) for msg in outage],
+            killed, restarted)
+        reference_hold = max((abs(error) for _, error in moved), default=math.inf)
     held = hold_figures(system, killed, safe, restarted) if safe else None
     safe_outputs_seen = {
         topic: min((stamp(msg) for msg in safe_outputs(system[topic], killed, restarted)),
@@ -247,7 +253,8 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
           f'the node was back: {", ".join(f"{1e3 * b:.0f}" for b in bins)} mrad; '
           f'{hold_note(held) if safe else "no plant"}')
     held_note = (f'the controller held the joint within {1e3 * reference_hold:.1f} mrad of '
-                 'where it was (WARN holding); ') if name == 'reference_generator' else ''
+                 f'where it was (WARN holding; {hold_stalls} loop stalls left out); '
+                 ) if name == 'reference_generator' else ''
     TABLE.add(f'kill -9 {name}', all(survivors.values()) and alive and back is not None,
               ms(safe - killed) if safe else '-' if name == 'reference_generator' else (
                   f'others safe {ms(first_safe - killed):.0f}' if first_safe else 'never'),
@@ -275,7 +282,9 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
         assert holding_seen, 'the controller never reported holding after the reference died'
         assert safe is None and safe_outputs_seen == {'effort': None, 'force': None}, \
             (safe, safe_outputs_seen)
-        assert reference_hold < REFERENCE_HELD_BAND, f'moved {1e3 * reference_hold:.1f} mrad'
+        assert reference_hold < REFERENCE_HELD_BAND, \
+            f'moved {1e3 * reference_hold:.1f} mrad ({len(moved)} samples outside ' \
+            f'{hold_stalls} loop stalls)'
     elif name != 'hydraulic_plant':
         assert safe is not None, 'the plant never centred its valves'
         assert safe - killed <= SAFE_BOUND_NS + plant_stalled, \

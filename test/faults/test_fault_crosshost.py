@@ -202,10 +202,13 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
                         if not e[3] and e[1] < (safe or restored)), default=None)
     last_state = max((e[1] for e in at_loop.arrivals('T', cut - 1_000_000_000, restored)),
                      default=None)
-    # A plant not scheduled cannot centre its valves: allow its own longest stall.
+    # A plant not scheduled cannot centre its valves: allow its own longest stall, a gap
+    # between its true states that ends after the last command (seen: none from before the
+    # last command until 802 ms later, the first one centred).
     stamps = sorted(e[2] for e in at_plant.arrivals('T', cut - 1_000_000_000, restored)
-                    if last_command and last_command <= e[2] <= (safe or restored))
-    plant_stall = max((b - a for a, b in zip(stamps, stamps[1:])), default=0)
+                    if e[2] <= (safe or restored))
+    plant_stall = max((b - a for a, b in zip(stamps, stamps[1:])
+                       if last_command and b > last_command), default=0)
     controller_safe = next((e[2] for e in at_loop.arrivals('E', cut, restored) if e[3]), None)
     controller_error = at_loop.diagnostics('/joint_controller', ERROR, cut)
     # A watchdog that ran late (its process stood still) widens its bound by that much.

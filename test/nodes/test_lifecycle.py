@@ -191,7 +191,7 @@ def test_allocator_and_plant_deactivate_to_valves_centred_at_once(make_node):
 # -- through the lifecycle services, from another process -------------------------------
 
 def _client(probe):
-    return LifecycleClient(probe.node, executor=probe.executor, timeout=15.0)
+    return LifecycleClient(probe.node, spin=time.sleep, timeout=15.0)
 
 
 def _state_in_diagnostics(diagnostics, state, names=NODES):

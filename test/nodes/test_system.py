@@ -192,33 +192,36 @@ def test_malformed_messages_are_dropped_counted_and_survived(system):
     probe, diagnostics = system['probe'], system['diagnostics']
     outputs = {topic: probe.collect(JointState, topic, RECORD_QOS) for topic in (
         'joint/state', 'joint/effort_command', 'actuators/force_command')}
-    bad = _bad_joint_states()
-    publishers = {topic: probe.publisher(JointState, topic) for topic, _ in bad}
+    publishers = {topic: probe.publisher(JointState, topic) for topic, _ in _bad_joint_states()}
     reference = probe.publisher(JointTrajectory, 'joint/reference')
     # Published only once the nodes have discovered them (a fresh publisher's first messages
     # are lost otherwise: seen in CI on a loaded machine, where the plant got none).
     assert wait_until(lambda: all(publisher.get_subscription_count() > 0 for publisher in
                                   (*publishers.values(), reference)), 15), \
         {topic: publisher.get_subscription_count() for topic, publisher in publishers.items()}
-    for topic, msg in bad:
-        for _ in range(5):
-            publishers[topic].publish(msg)
-            time.sleep(0.01)
     bad_reference = JointTrajectory(joint_names=['joint'], points=[])
     bad_reference.header.stamp.sec = 1
     nan_point = JointTrajectory(joint_names=['joint'], points=[
         JointTrajectoryPoint(positions=[math.nan])])
     nan_point.header.stamp.sec = 1
-    for msg in (bad_reference, nan_point):
-        for _ in range(5):
-            reference.publish(msg)
-            time.sleep(0.01)
 
     def dropped(name):
         values = diagnostics.get(f'/{name}', (None, '', {}))[2]
         return int(values.get('dropped_messages', '0'))
-    assert wait_until(lambda: all(dropped(name) > 0 for name in NODES[:4]), 5), {
-        name: dropped(name) for name in NODES}
+
+    def send_round():
+        """Send every bad message once, stamped now; True once every node counted drops."""
+        # A loop input keeps the latest sample only (depth 1): on a loaded machine a node's
+        # own producer may replace a bad sample before the node takes it, so the round is
+        # repeated until each node has counted some.  Stamped afresh each round, so that a
+        # bad sample is never older than the producer's (it would be another source).
+        for topic, msg in _bad_joint_states():
+            publishers[topic].publish(msg)
+            time.sleep(0.01)
+        for msg in (bad_reference, nan_point):
+            reference.publish(msg)
+        return all(dropped(name) > 0 for name in NODES[:4])
+    assert wait_until(send_round, 10, 0.2), {name: dropped(name) for name in NODES}
     assert all(process.poll() is None for process in system['nodes'].values())
     for topic, received in outputs.items():
         published_by_nodes = [msg for msg in received if msg.header.frame_id != BAD]
@@ -324,9 +327,9 @@ def _lockstep_run(tmp_path, label, composed=False):
     The plant waits unconfigured (autostart false) until the probe is there: configured, its
     truth publisher discovered, then activated, so the probe sees the run from its start (a
     composed lockstep loop runs 4 s of simulated time before a probe would discover it).  The
-    probe records the serialized samples and reads them afterwards; still, a composed run can
-    outpace it on a loaded machine (the plant's writer keeps 10 samples for a slow reader):
-    202 of 2000 samples seen once in CI.
+    probe records the serialized samples and reads them afterwards; a loaded machine that
+    stands the probe still gets the samples it missed resent from the lockstep plant's
+    history (qos.LOCKSTEP_SAMPLE_HISTORY; with 10 kept, 92 of 2000 were seen once in CI).
     """
     domain = next_domain_id()
     processes = Processes(domain, tmp_path)
@@ -340,7 +343,7 @@ def _lockstep_run(tmp_path, label, composed=False):
                   '--params-file', str(settings))
         for name in ('system',) if composed else NODES:
             processes.start(name, *params, label=f'{label}_{name}')
-        client = LifecycleClient(probe.node, executor=probe.executor, timeout=30.0)
+        client = LifecycleClient(probe.node, spin=time.sleep, timeout=30.0)
         states = client.wait_for_state(['/hydraulic_plant'], 'unconfigured', 60)
         assert states == {'/hydraulic_plant': 'unconfigured'}, states
         assert client.change_state('/hydraulic_plant', 'configure')
@@ -377,10 +380,8 @@ def test_lockstep_runs_repeat_sample_for_sample_in_both_layouts_and_track_the_si
                 enumerate(zip(chained.gamma, chained.gamma_dot))}
     runs = {'separate': _lockstep_run(tmp_path, 'separate'),
             'composed': _lockstep_run(tmp_path, 'composed', composed=True)}
-    # The probe kept up with every separate run so far; a composed run can outpace it.
-    minimum = {'separate': 1800, 'composed': 100}
     for layout, run in runs.items():
-        assert len(run) > minimum[layout], f'{layout}: only {len(run)} of 2000 samples received'
+        assert len(run) > 1800, f'{layout}: only {len(run)} of 2000 samples received'
         assert all(stamp % period == 0 for stamp in run)
         unlike = sorted(stamp for stamp in run if run[stamp] != by_stamp[stamp])
         assert unlike == [], f'{layout}: {len(unlike)} of {len(run)} samples differ from the ' \

@@ -23,6 +23,10 @@ pytestmark = pytest.mark.ros
 
 LOOP = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator')
 HELD_BAND = 3e-3  # rad: a held joint stays this close to its target
+HELD_SAMPLES = 250  # the last 0.5 s of the plant's samples (500 Hz), by its own stamps
+# s: a machine that takes the loop away leaves the plant on its last force for that long and
+# pushes a held joint off (6.4 mrad seen in CI); the hold must bring it back within this.
+HOLD_WAIT_S = 10.0
 
 
 @pytest.fixture(scope='module')
@@ -56,6 +60,26 @@ def angles_since(truth, start_ns):
             for msg in list(truth) if stamp_to_ns(msg.header.stamp) >= start_ns]
 
 
+def wait_held(loop, target, since_ns):
+    """
+    Wait until the last HELD_SAMPLES true angles since since_ns are within HELD_BAND of target.
+
+    Returns '' when they are, else what was seen last (count, worst distance, last angles).
+    """
+    seen = {}
+
+    def held():
+        late = [gamma for _, gamma in angles_since(loop['truth'], since_ns)][-HELD_SAMPLES:]
+        worst = max((abs(gamma - target) for gamma in late), default=float('nan'))
+        seen.update(count=len(late), worst=worst, last=late[-5:])
+        return len(late) == HELD_SAMPLES and worst < HELD_BAND
+    if wait_until(held, HOLD_WAIT_S, 0.2):
+        return ''
+    return (f'not held within {1e3 * HELD_BAND:.0f} mrad of {target:.4f} rad for {HOLD_WAIT_S} s:'
+            f' last {seen["count"]} samples up to {1e3 * seen["worst"]:.1f} mrad away, '
+            f'ending {seen["last"]}; controller {controller(loop)}')
+
+
 def controller(loop):
     return loop['diagnostics'].get('/joint_controller', (None, '', {}))
 
@@ -64,9 +88,8 @@ def test_with_no_reference_the_controller_holds_where_the_joint_is(loop):
     assert wait_until(lambda: 'no reference received' in controller(loop)[1], 20), \
         controller(loop)
     assert controller(loop)[0] == DiagnosticStatus.WARN
-    time.sleep(1.0)
-    angles = [gamma for _, gamma in angles_since(loop['truth'], time.time_ns() - 10**9)]
-    assert angles and max(abs(gamma - 0.785) for gamma in angles) < HELD_BAND, angles[-5:]
+    problem = wait_held(loop, 0.785, time.time_ns())
+    assert not problem, problem
 
 
 def test_one_trajectory_message_is_tracked_and_held_at_its_end(loop):
@@ -77,9 +100,8 @@ def test_one_trajectory_message_is_tracked_and_held_at_its_end(loop):
     assert 'holding 0.6000 rad' in output, output
     values = controller(loop)[2]
     assert abs(float(values['trajectory_final_error_rad'])) < 0.01, values
-    time.sleep(1.0)
-    late = angles_since(loop['truth'], time.time_ns() - 10**9)
-    assert late and max(abs(gamma - 0.60) for _, gamma in late) < HELD_BAND, late[-5:]
+    problem = wait_held(loop, 0.60, time.time_ns())
+    assert not problem, problem
     moved = angles_since(loop['truth'], sent)
     assert min(gamma for _, gamma in moved) > 0.60 - 0.02  # no overshoot past the target
 
@@ -90,9 +112,8 @@ def test_a_refused_trajectory_changes_nothing(loop):
     assert code == 1 and 'outside' in output and 'both actuators carry load' in output, output
     assert wait_until(lambda: int(controller(loop)[2].get('refused_trajectories', '0'))
                       == before + 1, 5)
-    time.sleep(1.0)
-    late = angles_since(loop['truth'], time.time_ns() - 10**9)
-    assert late and max(abs(gamma - 0.60) for _, gamma in late) < HELD_BAND, late[-5:]
+    problem = wait_held(loop, 0.60, time.time_ns())
+    assert not problem, problem
 
 
 def test_a_reference_cut_off_mid_move_is_held_not_coasted(loop):
@@ -113,10 +134,7 @@ def test_a_reference_cut_off_mid_move_is_held_not_coasted(loop):
     assert wait_until(lambda: 'the reference ended' in controller(loop)[1], 5), controller(loop)
     assert controller(loop)[0] == DiagnosticStatus.WARN
     held = float(controller(loop)[2]['held_angle_rad'])
-    time.sleep(1.5)
+    problem = wait_held(loop, held, killed)
+    assert not problem, problem
     at_kill = angles_since(loop['truth'], killed)[0][1]
-    # The last 0.5 s of samples by the plant's own stamps (a loaded machine delays them).
-    late = [gamma for _, gamma in angles_since(loop['truth'], killed)][-250:]
-    assert len(late) == 250 and max(abs(gamma - held) for gamma in late) < HELD_BAND, \
-        (held, late[-5:])
     assert abs(held - at_kill) < 0.06, (held, at_kill)
