@@ -54,6 +54,7 @@ joint_controller:
     trajectory.max_velocity: 5.0       # rad/s
     trajectory.max_acceleration: 120.0 # rad/s^2
     trajectory.angle_margin: 0.0873    # rad (5 deg inside (0, psi))
+    trajectory.rejoin_acceleration: 10.0  # rad/s^2 (blend into a resumed stream; 0: jump)
     mixsyn.bandwidth: 10.0             # rad/s (weights: docs/design/mixsyn.md)
     mixsyn.peak_sensitivity: 2.0
     mixsyn.dc_sensitivity: 0.001

@@ -15,7 +15,9 @@ there was none), so a new trajectory never makes the reference jump.  After the 
 the reference is extrapolated with constant acceleration for at most ``EXTRAPOLATION`` s (so a
 stream of one-point messages, as the reference generator sends, is followed between messages),
 then held: the position reached, zero velocity and acceleration.  A new trajectory replaces the
-one before from its start time (``ReferenceTrack``).
+one before from its start time (``ReferenceTrack``).  A stream that resumes while the reference
+is held (a restarted reference generator) and starts elsewhere is blended in from the held
+position (``Rejoin``, minimum jerk, its own acceleration bounded), so it does not jump either.
 
 A trajectory that would leave the joint's limits (|velocity|, |acceleration|, the angle range
 where both actuators carry load) is refused with ``TrajectoryRefusedError`` naming the waypoint
@@ -32,13 +34,14 @@ sample, repeat sample for sample.
 
 from bisect import bisect_right
 from dataclasses import dataclass
+import math
 
 from dualjoint_ros.core.errors import ConfigurationError, InputError
 from dualjoint_ros.core.signals import ReferencePoint, ReferencePreview
 from dualjoint_ros.core.validation import at_least, finite_number, positive_number
 
-__all__ = ['CHECK_SAMPLES', 'EXTRAPOLATION', 'ReferenceTimeline', 'ReferenceTrack', 'Trajectory',
-           'TrajectoryLimits', 'TrajectoryLimitsError', 'TrajectoryRefusedError']
+__all__ = ['CHECK_SAMPLES', 'EXTRAPOLATION', 'ReferenceTimeline', 'ReferenceTrack', 'Rejoin',
+           'Trajectory', 'TrajectoryLimits', 'TrajectoryLimitsError', 'TrajectoryRefusedError']
 
 EXTRAPOLATION = 0.05
 """s of constant-acceleration extrapolation after the last waypoint, before the hold."""
@@ -223,22 +226,65 @@ class Trajectory:
         return bisect_right(self.times_ns, time_ns)
 
 
+class Rejoin:
+    """
+    The blend from a held position into a reference stream that resumed elsewhere.
+
+    r = h + s (p - h), with p the stream's point and s the minimum-jerk ramp 10u^3 - 15u^4 +
+    6u^5 of u = (t - start) / T: r starts at the held position with zero velocity and
+    acceleration, ends on the stream with its velocity and acceleration, and never jumps.
+    T is the shortest time in which the blend's own acceleration, (10 / sqrt 3) |p - h| / T^2
+    at its peak, stays within the acceleration given (a 0.4 rad gap at 10 rad/s^2: 0.48 s).
+    """
+
+    __slots__ = ('held', 'start_ns', 'end_ns', 'duration')
+
+    PEAK_ACCELERATION = 10.0 / math.sqrt(3.0)  # max |s''| of the ramp, times T^2
+
+    def __init__(self, held, start_ns, gap, acceleration):
+        """Blend from held (rad, at rest) from start_ns (ns) across gap (rad) at acceleration."""
+        self.held, self.start_ns = held, start_ns
+        self.duration = math.sqrt(self.PEAK_ACCELERATION * abs(gap) / acceleration)
+        self.end_ns = start_ns + int(round(self.duration * 1e9))
+
+    def blend(self, point, time_ns):
+        """Return the ReferencePoint at time_ns: point (the stream's) blended in from held."""
+        if not self.start_ns <= time_ns < self.end_ns:
+            return point
+        u, d = (time_ns - self.start_ns) * _NS / self.duration, self.duration
+        s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+        s_dot = 30.0 * u * u * (1.0 - u) ** 2 / d
+        s_ddot = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (d * d)
+        gap = point.position - self.held
+        return ReferencePoint(self.held + s * gap, s_dot * gap + s * point.velocity,
+                              s_ddot * gap + 2.0 * s_dot * point.velocity
+                              + s * point.acceleration)
+
+
 class ReferenceTrack:
     """
     The reference a controller follows: the latest accepted trajectory and the one before it.
 
     A new trajectory replaces the one before from its own start time; samples stamped before
     that start still see the earlier trajectory.  Before any trajectory, ``hold`` fixes the
-    reference at a measured angle (a controller that starts without a reference holds).
+    reference at a measured angle (a controller that starts without a reference holds).  A
+    trajectory whose first waypoint is at its start, accepted while the reference is held,
+    is blended in from the held position at rejoin_acceleration (Rejoin; 0: it jumps there).
     """
 
-    __slots__ = ('limits', 'current', 'previous')
+    __slots__ = ('limits', 'rejoin_acceleration', 'current', 'previous', 'rejoin')
 
-    def __init__(self, limits):
-        """Start empty; limits: the TrajectoryLimits every trajectory must keep (None: none)."""
+    def __init__(self, limits, rejoin_acceleration=0.0):
+        """
+        Start empty; limits: the TrajectoryLimits every trajectory must keep (None: none).
+
+        rejoin_acceleration (rad/s^2): the peak acceleration of a blend into a resumed stream.
+        """
         self.limits = limits
+        self.rejoin_acceleration = rejoin_acceleration
         self.current = None
         self.previous = None
+        self.rejoin = None
 
     def accept(self, preview, receipt_ns, measured=None):
         """
@@ -250,26 +296,37 @@ class ReferenceTrack:
         """
         start = preview.start_ns or receipt_ns
         before = self.sample(start)
+        resumed = before is not None and self.holding(start)
         if before is None:
             before = measured if measured is not None else ReferencePoint(
                 preview.points[0].position, 0.0, 0.0)
         trajectory = Trajectory(preview, start, before, self.limits)
+        if preview.offsets_ns[0] > 0:
+            self.rejoin = None  # it leads in from the reference itself, blend included
+        elif (resumed and self.rejoin_acceleration > 0.0
+              and trajectory.points[0].position != before.position):
+            self.rejoin = Rejoin(before.position, start,
+                                 trajectory.points[0].position - before.position,
+                                 self.rejoin_acceleration)
         self.previous, self.current = self.current, trajectory
         return trajectory
 
     def hold(self, position, time_ns):
         """Hold position (rad) from time_ns on: a one-point trajectory with zero velocity."""
         self.previous = None
+        self.rejoin = None
         self.current = Trajectory(
             ReferencePreview(time_ns, (0,), (ReferencePoint(position, 0.0, 0.0),)),
             time_ns, None, None)
 
     def forget_after(self, time_ns):
-        """Drop trajectories that start after time_ns (simulated time went back)."""
+        """Drop trajectories (and a blend) that start after time_ns (simulated time went back)."""
         if self.current is not None and self.current.start_ns > time_ns:
             self.current, self.previous = self.previous, None
         if self.current is not None and self.current.start_ns > time_ns:
             self.current = None
+        if self.rejoin is not None and self.rejoin.start_ns > time_ns:
+            self.rejoin = None
 
     def sample(self, time_ns):
         """Return the ReferencePoint at time_ns, or None before any trajectory."""
@@ -277,8 +334,16 @@ class ReferenceTrack:
         if current is None:
             return None
         if time_ns < current.start_ns and self.previous is not None:
-            return self.previous.sample(time_ns)
-        return current.sample(time_ns)
+            point = self.previous.sample(time_ns)
+        else:
+            point = current.sample(time_ns)
+        return point if self.rejoin is None else self.rejoin.blend(point, time_ns)
+
+    def rejoin_left(self, time_ns):
+        """Return the time (s) the blend into a resumed stream has still to run at time_ns."""
+        if self.rejoin is None or time_ns >= self.rejoin.end_ns:
+            return 0.0
+        return (self.rejoin.end_ns - max(time_ns, self.rejoin.start_ns)) * _NS
 
     def covers(self, time_ns):
         """Return True when the latest trajectory reaches time_ns with a waypoint."""

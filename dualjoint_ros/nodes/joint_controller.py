@@ -124,6 +124,11 @@ class JointControllerNode(DualJointNode):
         Param('trajectory.angle_margin', 0.0873, 'Trajectories must keep this far inside '
               '(0, geometry.psi), where both actuators carry load (5 deg; at most psi / 2 '
               'less a little: 0.75 with the default psi)', 'rad', low=0.0, high=0.75),
+        Param('trajectory.rejoin_acceleration', 10.0, 'A reference stream that resumes while '
+              'the reference is held (a restarted reference generator) elsewhere than the held '
+              'angle is blended in from it, minimum jerk, at this peak acceleration of the '
+              'blend (0.4 rad: 0.48 s); 0: the reference jumps to the stream', 'rad/s^2',
+              low=0.0, high=100000.0),
         *MIXSYN_PARAMS,
         INPUT_TIMEOUT,
     )
@@ -139,7 +144,7 @@ class JointControllerNode(DualJointNode):
         self.controller, applied, limits = built
         self.stage = ControlStage(self.controller, applied, NOMINAL_PERIOD)
         self.state_input = self.make_watchdog()
-        self.track = ReferenceTrack(limits)
+        self.track = ReferenceTrack(limits, self.params['trajectory.rejoin_acceleration'])
         self.reference_received_ns = None
         self.refused = 0
         self.last_refusal = ''
@@ -179,6 +184,7 @@ class JointControllerNode(DualJointNode):
         self.stage.applied.tolerance = self.params['anti_windup.torque_tolerance']
         self.state_input.set_timeout(self.params['input_timeout'])
         self.track.limits = built[2]  # for the trajectories to come
+        self.track.rejoin_acceleration = self.params['trajectory.rejoin_acceleration']
 
     def on_reference(self, msg):
         """Take a trajectory (refused: counted and reported); answer a sample waiting for it."""
@@ -275,6 +281,8 @@ class JointControllerNode(DualJointNode):
                   'state_input_age_s': 'never' if state_age is None else state_age,
                   'reference_input_age_s': 'never' if reference_age is None else reference_age,
                   'refused_trajectories': self.refused}
+        if self.stage.last_stamp_ns is not None:
+            values['reference_rejoin_left_s'] = self.track.rejoin_left(self.stage.last_stamp_ns)
         if self.last_refusal:
             values['last_refused_trajectory'] = self.last_refusal
         if self.state_input.is_stale(now_ns):

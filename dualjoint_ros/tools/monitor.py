@@ -53,7 +53,7 @@ class LoopMonitor(Node):
         """Subscribe to the loop's evaluation topics."""
         super().__init__('loop_monitor', **kwargs)
         self.recording = False
-        self.reference = ReferenceTrack(None)  # as the controller follows it, without limits
+        self.reference = ReferenceTrack(None)  # as sent: no limits, no blend into a resumed stream
         self.rows = []
         self.per_second = []
         self.force = (0.0, 0.0)

@@ -141,3 +141,67 @@ def test_the_timeline_of_a_run_knows_only_what_its_messages_cover():
     assert timeline.at(START + NS // 100 + NS // 200).position == pytest.approx(0.8015)
     assert timeline.at(START + 2 * NS // 100 + int(EXTRAPOLATION * NS) + 1) is None
     assert math.isclose(timeline.at(START + 2 * NS // 100).position, 0.802)
+
+
+def _stream_point(track, time_ns, point):
+    """Accept a one-point stream message (as the reference generator sends) stamped time_ns."""
+    track.accept(Preview(time_ns, (0,), (point,)), time_ns)
+
+
+def test_a_stream_resumed_after_a_hold_is_blended_in_at_the_rejoin_acceleration():
+    track = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
+    track.hold(0.585, START)
+    resumed = START + 2 * NS  # long held (past the extrapolation)
+    stream = Point(0.985, 0.0, 0.0)  # a stream standing 0.4 rad away
+    _stream_point(track, resumed, stream)
+    duration = math.sqrt(10.0 / math.sqrt(3.0) * 0.4 / 10.0)
+    assert duration == pytest.approx(0.48, abs=0.005)
+    assert track.sample(resumed) == Point(0.585, 0.0, 0.0)  # no jump, at rest
+    assert track.rejoin_left(resumed) == pytest.approx(duration, abs=1e-9)
+    steps = [track.sample(resumed + int(k * 1e-4 * NS)) for k in range(int(duration / 1e-4) + 20)]
+    assert max(abs(p.acceleration) for p in steps) == pytest.approx(10.0, rel=1e-3)
+    assert all(b.position >= a.position for a, b in zip(steps, steps[1:]))  # monotone
+    end = resumed + int(round(duration * NS))
+    assert track.sample(end) == stream and track.rejoin_left(end) == 0.0
+
+
+def test_a_moving_stream_is_joined_with_its_velocity_and_acceleration():
+    track = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
+    track.hold(0.6, START)
+    resumed = START + NS
+    period = 10_000_000
+    for k in range(100):  # a stream moving at 0.5 rad/s from 0.785, one point per 10 ms
+        t = resumed + k * period
+        _stream_point(track, t, Point(0.785 + 0.5 * k * period / NS, 0.5, 0.0))
+        value = track.sample(t)
+        if k == 0:
+            assert value == Point(0.6, 0.0, 0.0)
+    assert track.rejoin_left(t) == 0.0
+    assert track.sample(t) == Point(0.785 + 0.5 * 99 * period / NS, 0.5, 0.0)
+
+
+def test_no_blend_without_a_hold_with_rejoin_off_or_a_lead_in():
+    stream_jump = Point(0.9, 0.0, 0.0)
+    continuous = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
+    _stream_point(continuous, START, Point(0.6, 0.0, 0.0))
+    _stream_point(continuous, START + 10_000_000, stream_jump)  # the stream itself steps
+    assert continuous.sample(START + 10_000_000) == stream_jump
+    off = ReferenceTrack(LIMITS, rejoin_acceleration=0.0)
+    off.hold(0.6, START)
+    _stream_point(off, START + NS, stream_jump)
+    assert off.sample(START + NS) == stream_jump
+    led = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
+    led.hold(0.6, START)
+    _stream_point(led, START + NS, stream_jump)
+    blended = led.sample(START + NS + 100_000_000)
+    led.accept(Preview(START + NS + 100_000_000, (NS,), (Point(0.7, None, None),)), 0)
+    assert led.rejoin is None  # the lead-in starts from the blended reference
+    assert led.sample(START + NS + 100_000_000).position == pytest.approx(blended.position)
+
+
+def test_simulated_time_going_back_drops_a_blend_that_starts_later():
+    track = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
+    track.hold(0.6, START)
+    _stream_point(track, START + NS, Point(0.9, 0.0, 0.0))
+    track.forget_after(START + NS // 2)
+    assert track.rejoin is None and track.sample(START + NS) == Point(0.6, 0.0, 0.0)

@@ -76,6 +76,10 @@ WOUND_UP = 10.0  # N m: the sine needs at most 2 N m of torque; a larger integra
 # the normal envelope on the loaded test machine reaches 16 mrad.
 BACK_BOUND = 20e-3
 TRACKING_BACK_NS = 2_000_000_000  # ... within 2 s of the loop closing again (seen 0.9-1.4 s)
+# A restarted reference generator: judged from the probe's first reference, but the controller
+# may match the new publisher later (seen: the joint held 1.2 s more while the probe had the
+# stream), then the stream is blended in (trajectory.rejoin_acceleration: 0.3-0.5 s).
+REFERENCE_BACK_NS = 3_500_000_000
 BACK_WATCH_S = 10.0  # how long a transient past its bound is watched on
 # A restarted plant is a new joint at rest at its initial angle, up to 0.2 rad and 0.63 rad/s
 # off the running sine: the others must go safe and resume when it returns; the tracking
@@ -184,7 +188,8 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     # centred): start-up of the process plus discovery by the nodes that consume its output.
     assert wait_until(lambda: loop_closed_after(system, restarted), 60), 'the loop never closed'
     back_up = loop_closed_after(system, restarted)
-    back_bound = PLANT_BACK_NS if name == 'hydraulic_plant' else TRACKING_BACK_NS
+    back_bound = {'hydraulic_plant': PLANT_BACK_NS,
+                  'reference_generator': REFERENCE_BACK_NS}.get(name, TRACKING_BACK_NS)
     # The probe may discover a restarted reference generator later than the controller does:
     # the tracking is judged from the first reference the probe has.
     judged = max(back_up, first_output) if name == 'reference_generator' else back_up

@@ -186,7 +186,9 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
     # True states sampled after the link was down that still reached the loop side.
     crossing = [e for e in at_loop.arrivals('T', cut, restored) if e[2] > cut_done]
     # The plant holds (valves centred) from the first true state from which all are marked.
-    held = [(e[2], e[3] == 1, e[4]) for e in at_plant.arrivals('T', cut, restored)]
+    # By the samples' stamps: an observer that stood still receives them late.
+    held = sorted((e[2], e[3] == 1, e[4]) for e in at_plant.arrivals('T', cut - 1_000_000_000)
+                  if cut < e[2] <= restored)
     safe = next((stamp for index, (stamp, _, _) in enumerate(held)
                  if all(centred for _, centred, _ in held[index:])), None)
     # What the joint did while held: its angle against the one where the hold began.
@@ -202,13 +204,13 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
                         if not e[3] and e[1] < (safe or restored)), default=None)
     last_state = max((e[1] for e in at_loop.arrivals('T', cut - 1_000_000_000, restored)),
                      default=None)
-    # A plant not scheduled cannot centre its valves: allow its own longest stall, a gap
-    # between its true states that ends after the last command (seen: none from before the
-    # last command until 802 ms later, the first one centred).
-    stamps = sorted(e[2] for e in at_plant.arrivals('T', cut - 1_000_000_000, restored)
-                    if e[2] <= (safe or restored))
-    plant_stall = max((b - a for a, b in zip(stamps, stamps[1:])
-                       if last_command and b > last_command), default=0)
+    # A plant not scheduled cannot centre its valves, and an observer not scheduled loses
+    # samples (CI: none seen from 13 ms after the cut until a centred one 835 ms later):
+    # allow the longest span without a true state seen that ends after the last command.
+    stamps = sorted(e[2] for e in at_plant.arrivals('T', cut - 2_000_000_000)
+                    if cut - 1_000_000_000 <= e[2] <= (safe or restored))
+    unseen = max((b - a for a, b in zip(stamps, stamps[1:])
+                  if last_command and b > last_command), default=0)
     controller_safe = next((e[2] for e in at_loop.arrivals('E', cut, restored) if e[3]), None)
     controller_error = at_loop.diagnostics('/joint_controller', ERROR, cut)
     # A watchdog that ran late (its process stood still) widens its bound by that much.
@@ -221,7 +223,8 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
     print(f'\ncross-host: {flowing} true states/s reached the loop side; after the cut '
           f'{len(crossing)} did; valves centred {since(safe, cut)} after the cut (ip took '
           f'{ms(cut_done - cut):.1f} ms), {since(safe, last_command)} after the last command '
-          f'arrived; plant ERROR reported after {since(plant_error, cut)}; controller safe '
+          f'arrived (longest span with no true state seen {ms(unseen):.1f} ms); plant ERROR '
+          f'reported after {since(plant_error, cut)}; controller safe '
           f'output {since(controller_safe, cut)} after the cut, '
           f'{since(controller_safe, last_state)} after the last state arrived (its watchdog '
           f'late by up to {ms(controller_late):.1f} ms); restored: true '
@@ -242,8 +245,8 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
     worst = swing_bound({'angle': angles[0], 'speed': 0.7, 'torque': 2.0})
     assert 1e3 * max(abs(a - angles[0]) for a in angles) <= worst, hold_note
     assert last_command is not None
-    assert safe - last_command <= SAFE_BOUND_NS + max(0, plant_stall - 2_000_000), \
-        (ms(safe - last_command), ms(plant_stall))
+    assert safe - last_command <= SAFE_BOUND_NS + max(0, unseen - 2_000_000), \
+        (ms(safe - last_command), ms(unseen))
     assert plant_error is not None
     assert controller_safe is not None and last_state is not None
     assert controller_safe - last_state <= SAFE_BOUND_NS + controller_late, \
