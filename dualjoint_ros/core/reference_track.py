@@ -226,39 +226,71 @@ class Trajectory:
         return bisect_right(self.times_ns, time_ns)
 
 
+def _sample(current, previous, rejoin, time_ns):
+    """Return the reference at time_ns of trajectories current and previous, blend rejoin."""
+    if current is None:
+        return None
+    if time_ns < current.start_ns and previous is not None:
+        point = previous.sample(time_ns)
+    else:
+        point = current.sample(time_ns)
+    return point if rejoin is None else rejoin.blend(point, time_ns)
+
+
 class Rejoin:
     """
-    The blend from a held position into a reference stream that resumed elsewhere.
+    The blend from the reference in force into a reference stream that resumed elsewhere.
 
-    r = h + s (p - h), with p the stream's point and s the minimum-jerk ramp 10u^3 - 15u^4 +
-    6u^5 of u = (t - start) / T: r starts at the held position with zero velocity and
-    acceleration, ends on the stream with its velocity and acceleration, and never jumps.
-    T is the shortest time in which the blend's own acceleration, (10 / sqrt 3) |p - h| / T^2
-    at its peak, stays within the acceleration given (a 0.4 rad gap at 10 rad/s^2: 0.48 s).
+    r = q + s (p - q), with q the reference before the stream resumed (a held angle, or a
+    blend still under way), p the stream's and s the minimum-jerk ramp 10u^3 - 15u^4 + 6u^5 of
+    u = (t - start) / T: r leaves q with q's velocity and acceleration, ends on the stream with
+    its own, and never jumps.  T is the shortest time for which the blend's own acceleration,
+    s''(p - q) + 2 s'(p' - q'), stays within the acceleration given while p - q changes at
+    the rate it had at the start: (10 / sqrt 3) |gap| / T^2 + (10 / sqrt 3 + 3.75) |slip| / T
+    at most, gap and slip the differences of position and velocity at the start (a 0.4 rad gap
+    at rest at 10 rad/s^2: 0.48 s; the same, the stream at 0.63 rad/s: 0.87 s).
     """
 
-    __slots__ = ('held', 'start_ns', 'end_ns', 'duration')
+    __slots__ = ('origin', 'start_ns', 'end_ns', 'duration')
 
-    PEAK_ACCELERATION = 10.0 / math.sqrt(3.0)  # max |s''| of the ramp, times T^2
+    GAP_FACTOR = 10.0 / math.sqrt(3.0)  # max |s''| T^2
+    SLIP_FACTOR = GAP_FACTOR + 3.75  # max |s''| T^2 + 2 max |s'| T
 
-    def __init__(self, held, start_ns, gap, acceleration):
-        """Blend from held (rad, at rest) from start_ns (ns) across gap (rad) at acceleration."""
-        self.held, self.start_ns = held, start_ns
-        self.duration = math.sqrt(self.PEAK_ACCELERATION * abs(gap) / acceleration)
+    def __init__(self, origin, start_ns, first, acceleration):
+        """
+        Blend from origin from start_ns (ns) into a stream whose point there is first.
+
+        origin: (current, previous, rejoin) of the track before the stream resumed;
+        acceleration (rad/s^2, > 0) bounds the blend's own acceleration.
+        """
+        self.origin, self.start_ns = origin, start_ns
+        before = _sample(*origin, start_ns)
+        gap, slip = abs(first.position - before.position), abs(first.velocity - before.velocity)
+        b = self.SLIP_FACTOR * slip
+        self.duration = (b + math.sqrt(b * b + 4.0 * acceleration * self.GAP_FACTOR * gap)) / (
+            2.0 * acceleration)
         self.end_ns = start_ns + int(round(self.duration * 1e9))
 
+    def cut(self, time_ns):
+        """End the blend at time_ns at the latest (a trajectory leads on from there)."""
+        self.end_ns = min(self.end_ns, time_ns)
+
     def blend(self, point, time_ns):
-        """Return the ReferencePoint at time_ns: point (the stream's) blended in from held."""
-        if not self.start_ns <= time_ns < self.end_ns:
+        """Return the reference at time_ns: the origin before the start, then point blended in."""
+        if time_ns < self.start_ns:
+            return _sample(*self.origin, time_ns)
+        if time_ns >= self.end_ns:
             return point
+        q = _sample(*self.origin, time_ns)
         u, d = (time_ns - self.start_ns) * _NS / self.duration, self.duration
         s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
         s_dot = 30.0 * u * u * (1.0 - u) ** 2 / d
         s_ddot = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (d * d)
-        gap = point.position - self.held
-        return ReferencePoint(self.held + s * gap, s_dot * gap + s * point.velocity,
-                              s_ddot * gap + 2.0 * s_dot * point.velocity
-                              + s * point.acceleration)
+        gap, slip = point.position - q.position, point.velocity - q.velocity
+        return ReferencePoint(
+            q.position + s * gap, q.velocity + s_dot * gap + s * slip,
+            q.acceleration + s_ddot * gap + 2.0 * s_dot * slip
+            + s * (point.acceleration - q.acceleration))
 
 
 class ReferenceTrack:
@@ -269,7 +301,8 @@ class ReferenceTrack:
     that start still see the earlier trajectory.  Before any trajectory, ``hold`` fixes the
     reference at a measured angle (a controller that starts without a reference holds).  A
     trajectory whose first waypoint is at its start, accepted while the reference is held,
-    is blended in from the held position at rejoin_acceleration (Rejoin; 0: it jumps there).
+    is blended in from the reference in force (Rejoin, its own acceleration bounded by
+    rejoin_acceleration; 0: the reference jumps to the stream).
     """
 
     __slots__ = ('limits', 'rejoin_acceleration', 'current', 'previous', 'rejoin')
@@ -278,7 +311,7 @@ class ReferenceTrack:
         """
         Start empty; limits: the TrajectoryLimits every trajectory must keep (None: none).
 
-        rejoin_acceleration (rad/s^2): the peak acceleration of a blend into a resumed stream.
+        rejoin_acceleration (rad/s^2): the bound on a blend's own acceleration (0: no blend).
         """
         self.limits = limits
         self.rejoin_acceleration = rejoin_acceleration
@@ -296,17 +329,21 @@ class ReferenceTrack:
         """
         start = preview.start_ns or receipt_ns
         before = self.sample(start)
-        resumed = before is not None and self.holding(start)
+        resumed = self.holding(start)
         if before is None:
             before = measured if measured is not None else ReferencePoint(
                 preview.points[0].position, 0.0, 0.0)
         trajectory = Trajectory(preview, start, before, self.limits)
+        first = trajectory.points[0]
         if preview.offsets_ns[0] > 0:
-            self.rejoin = None  # it leads in from the reference itself, blend included
-        elif (resumed and self.rejoin_acceleration > 0.0
-              and trajectory.points[0].position != before.position):
-            self.rejoin = Rejoin(before.position, start,
-                                 trajectory.points[0].position - before.position,
+            if self.rejoin is not None:
+                self.rejoin.cut(start)  # it leads in from the reference itself, blend included
+        elif resumed and self.rejoin_acceleration > 0.0 and (
+                first.position != before.position or first.velocity != before.velocity):
+            rejoin = self.rejoin
+            if rejoin is not None and rejoin.end_ns <= start:
+                rejoin = None  # over: no part of the origin any more
+            self.rejoin = Rejoin((self.current, self.previous, rejoin), start, first,
                                  self.rejoin_acceleration)
         self.previous, self.current = self.current, trajectory
         return trajectory
@@ -325,19 +362,13 @@ class ReferenceTrack:
             self.current, self.previous = self.previous, None
         if self.current is not None and self.current.start_ns > time_ns:
             self.current = None
-        if self.rejoin is not None and self.rejoin.start_ns > time_ns:
+        if self.current is None or (self.rejoin is not None
+                                    and self.rejoin.start_ns > time_ns):
             self.rejoin = None
 
     def sample(self, time_ns):
         """Return the ReferencePoint at time_ns, or None before any trajectory."""
-        current = self.current
-        if current is None:
-            return None
-        if time_ns < current.start_ns and self.previous is not None:
-            point = self.previous.sample(time_ns)
-        else:
-            point = current.sample(time_ns)
-        return point if self.rejoin is None else self.rejoin.blend(point, time_ns)
+        return _sample(self.current, self.previous, self.rejoin, time_ns)
 
     def rejoin_left(self, time_ns):
         """Return the time (s) the blend into a resumed stream has still to run at time_ns."""

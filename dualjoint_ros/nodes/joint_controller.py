@@ -52,6 +52,7 @@ from msg_adapters import effort_to_msg, joint_reading_from_msg, reference_from_m
 
 WATCHDOG_PERIOD = 0.01  # s: how often stale inputs are checked for
 NOMINAL_PERIOD = 0.002  # s: sample period assumed until two samples have arrived
+MIN_REJOIN_ACCELERATION = 0.1  # rad/s^2: below, a blend into a resumed stream takes minutes
 SAFE_EFFORT = EffortCommand(0.0, math.nan)  # zero torque, no angle: answers no sample
 
 # ROS parameter name -> JointController setting.
@@ -80,9 +81,15 @@ def _trajectory_limits(params):
     """
     Return the TrajectoryLimits of the trajectory.* parameters (TrajectoryLimitsError if none).
 
-    The angle range is (0, psi), where both actuators carry load, less angle_margin at each
+    Also refuses a rejoin_acceleration in (0, MIN_REJOIN_ACCELERATION).  The angle range is
+    (0, psi), where both actuators carry load, less angle_margin at each
     end (each actuator is singular at its own dead centre).
     """
+    rejoin = params['trajectory.rejoin_acceleration']
+    if 0.0 < rejoin < MIN_REJOIN_ACCELERATION:
+        raise TrajectoryLimitsError(
+            f'trajectory.rejoin_acceleration = {rejoin:g} rad/s^2 would take the reference '
+            f'minutes to rejoin a stream: 0 (no blend) or at least {MIN_REJOIN_ACCELERATION:g}')
     margin, psi = params['trajectory.angle_margin'], params['geometry.psi']
     if not 2.0 * margin < psi:
         raise TrajectoryLimitsError(
@@ -125,10 +132,10 @@ class JointControllerNode(DualJointNode):
               '(0, geometry.psi), where both actuators carry load (5 deg; at most psi / 2 '
               'less a little: 0.75 with the default psi)', 'rad', low=0.0, high=0.75),
         Param('trajectory.rejoin_acceleration', 10.0, 'A reference stream that resumes while '
-              'the reference is held (a restarted reference generator) elsewhere than the held '
-              'angle is blended in from it, minimum jerk, at this peak acceleration of the '
-              'blend (0.4 rad: 0.48 s); 0: the reference jumps to the stream', 'rad/s^2',
-              low=0.0, high=100000.0),
+              'the reference is held (a restarted reference generator) elsewhere or moving is '
+              'blended in from the reference in force, minimum jerk, its own '
+              'acceleration within this (0.4 rad from rest: 0.48 s); 0: the reference jumps '
+              'to the stream; else at least 0.1', 'rad/s^2', low=0.0, high=100000.0),
         *MIXSYN_PARAMS,
         INPUT_TIMEOUT,
     )

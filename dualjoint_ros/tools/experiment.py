@@ -52,6 +52,7 @@ LAST_NODE = 'joint_controller'  # started last, activated once the recorder hear
 NS = 1_000_000_000
 STOP_MARGIN = 0.02  # s: run this much simulated time past the duration before stopping
 START_TIMEOUT = 90.0  # s (wall) for the processes to appear in the ROS graph
+MATCH_MARGIN = 0.5  # s (wall) from the recorder's match with the controller to its activation
 # s (wall) without simulated time advancing: the run has failed.  90 s, not 30: a mixsyn
 # joint_controller imports python-control, scipy and slycot and makes its design before it
 # answers the first sample, 39 s after it joined the graph on the loaded 2-core machine.
@@ -231,9 +232,10 @@ def _wait_for_recorder(watcher, group, topics=(), publishers=(), timeout=START_T
     while not ready():
         group.check_alive()
         if time.monotonic() > deadline:
-            raise ExperimentError(
-                f'the recorder received nothing on {", ".join(topics or publishers)} within '
-                f'{timeout:.0f} s; logs in {group.log_dir}')
+            missing = [f'nothing on {topic}' for topic in topics] + [
+                f'no publisher of {topic}' for topic in publishers]
+            raise ExperimentError(f'the recorder had {" or ".join(missing)} within '
+                                  f'{timeout:.0f} s; logs in {group.log_dir}')
         watcher.spin(0.1)
 
 
@@ -242,12 +244,18 @@ def _start_last_node(watcher, group, params):
     Start LAST_NODE and activate it once the recorder hears its output (lifecycle).
 
     It starts unconfigured (autostart false); configured, its publishers exist; activated
-    only after the recorder has matched its joint/effort_command, so that the bag holds its
-    first torque (a torque sent before the match is lost to the recorder, the run incomplete).
+    MATCH_MARGIN s after the recorder has matched its joint/effort_command (the recorder sees
+    the match from the reader's side; the writer's follows within the same discovery
+    exchange), so that the bag holds its first torque (a torque sent before the match is lost
+    to the recorder, and the run is repeated).  A process that dies meanwhile ends the run.
     """
     group.start(LAST_NODE, [*_command(LAST_NODE), '--ros-args', *params,
                             '-p', 'autostart:=false'])
-    lifecycle = LifecycleClient(watcher.node, spin=watcher.spin, timeout=STALL_TIMEOUT)
+
+    def spin(seconds):
+        group.check_alive()
+        watcher.spin(seconds)
+    lifecycle = LifecycleClient(watcher.node, spin=spin, timeout=STALL_TIMEOUT)
     name = f'/{LAST_NODE}'
     states = lifecycle.wait_for_state([name], 'unconfigured', START_TIMEOUT)
     if states[name] != 'unconfigured':
@@ -256,6 +264,7 @@ def _start_last_node(watcher, group, params):
     for transition in ('configure', 'activate'):
         if transition == 'activate':
             _wait_for_recorder(watcher, group, publishers=('joint/effort_command',))
+            spin(MATCH_MARGIN)
         try:
             done = lifecycle.change_state(name, transition)
         except LifecycleError as error:

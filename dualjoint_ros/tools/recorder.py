@@ -10,7 +10,9 @@ come from the fixed table TOPICS (no graph introspection).  Topic names are rela
 node namespace: ``--ros-args -r __ns:=/joint2`` records the second joint.  The subscriptions
 keep the publishers' reliability with a queue of RECORD_DEPTH samples, so a pause of the
 recorder drops nothing; the bag's offered QoS is the publishers' (LOOP_QOS, depth 1;
-SAMPLE_QOS, depth 10, for the plant's actuators/state and joint/true_state).
+SAMPLE_QOS, depth 10, for the plant's actuators/state and joint/true_state; a lockstep
+plant's keep 5000).  Once a second it prints its progress: messages per topic, then the
+publishers it is matched with per topic.
 
 Crash safety.  Every ``--flush-period`` s (and whenever a 1 MiB chunk fills) the recorder
 closes the current MCAP chunk and writes it to the file, followed by an MCAP end (Data End

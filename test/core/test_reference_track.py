@@ -165,22 +165,48 @@ def test_a_stream_resumed_after_a_hold_is_blended_in_at_the_rejoin_acceleration(
     assert track.sample(end) == stream and track.rejoin_left(end) == 0.0
 
 
-def test_a_moving_stream_is_joined_with_its_velocity_and_acceleration():
+def _stream(track, first_ns, count, position, velocity, period=1_000_000):
+    """Send count points of a stream at constant velocity, one per period; return the last t."""
+    for k in range(count):
+        t = first_ns + k * period
+        _stream_point(track, t, Point(position + velocity * k * period / NS, velocity, 0.0))
+    return t
+
+
+def _dense(track, start_ns, end_ns, step=100_000):
+    return [track.sample(t) for t in range(start_ns, end_ns, step)]
+
+
+def test_a_moving_stream_is_joined_within_the_acceleration_and_with_its_velocity():
+    for gap, velocity in ((0.2, 0.63), (0.0005, 0.94), (0.0, 0.94), (-0.3, 0.63)):
+        track = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
+        track.hold(0.45, START)
+        resumed = START + NS
+        last = _stream(track, resumed, 1000, 0.45 + gap, velocity)
+        assert track.sample(resumed) == Point(0.45, 0.0, 0.0)
+        assert track.rejoin is not None  # a moving stream is blended in even with no gap
+        points = _dense(track, resumed, last)
+        assert max(abs(p.acceleration) for p in points) <= 10.0, (gap, velocity)
+        assert all(abs(b.position - a.position) < 1e-3 for a, b in zip(points, points[1:]))
+        end = track.rejoin.end_ns
+        assert end < last and track.sample(end).velocity == velocity
+
+
+def test_a_stream_that_stops_and_resumes_during_a_blend_is_blended_on_without_a_jump():
     track = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
-    track.hold(0.6, START)
+    track.hold(0.585, START)
     resumed = START + NS
-    period = 10_000_000
-    for k in range(100):  # a stream moving at 0.5 rad/s from 0.785, one point per 10 ms
-        t = resumed + k * period
-        _stream_point(track, t, Point(0.785 + 0.5 * k * period / NS, 0.5, 0.0))
-        value = track.sample(t)
-        if k == 0:
-            assert value == Point(0.6, 0.0, 0.0)
-    assert track.rejoin_left(t) == 0.0
-    assert track.sample(t) == Point(0.785 + 0.5 * 99 * period / NS, 0.5, 0.0)
+    _stream_point(track, resumed, Point(0.985, 0.0, 0.0))
+    again = resumed + 200_000_000  # no message for 200 ms: the reference is held again
+    before = track.sample(again)
+    assert track.holding(again) and before.velocity > 0.5
+    _stream_point(track, again, Point(0.7, 0.5, 0.0))
+    after = track.sample(again)
+    assert after.position == pytest.approx(before.position, abs=1e-12)
+    assert after.velocity == pytest.approx(before.velocity, abs=1e-12)
 
 
-def test_no_blend_without_a_hold_with_rejoin_off_or_a_lead_in():
+def test_no_blend_without_a_hold_with_rejoin_off_or_after_a_lead_in():
     stream_jump = Point(0.9, 0.0, 0.0)
     continuous = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
     _stream_point(continuous, START, Point(0.6, 0.0, 0.0))
@@ -193,15 +219,23 @@ def test_no_blend_without_a_hold_with_rejoin_off_or_a_lead_in():
     led = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
     led.hold(0.6, START)
     _stream_point(led, START + NS, stream_jump)
-    blended = led.sample(START + NS + 100_000_000)
-    led.accept(Preview(START + NS + 100_000_000, (NS,), (Point(0.7, None, None),)), 0)
-    assert led.rejoin is None  # the lead-in starts from the blended reference
-    assert led.sample(START + NS + 100_000_000).position == pytest.approx(blended.position)
+    lead_in = START + NS + 100_000_000
+    blended = led.sample(lead_in - 1_000_000)
+    led.accept(Preview(lead_in, (NS,), (Point(0.7, None, None),)), 0)
+    assert led.rejoin_left(lead_in) == 0.0  # the lead-in starts from the blended reference
+    assert led.sample(lead_in - 1_000_000) == blended  # a sample stamped before: still blended
+    assert led.sample(lead_in + NS).position == 0.7
 
 
-def test_simulated_time_going_back_drops_a_blend_that_starts_later():
+def test_simulated_time_going_back_drops_a_blend_that_starts_later_or_has_no_trajectory():
     track = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
     track.hold(0.6, START)
     _stream_point(track, START + NS, Point(0.9, 0.0, 0.0))
     track.forget_after(START + NS // 2)
     assert track.rejoin is None and track.sample(START + NS) == Point(0.6, 0.0, 0.0)
+    emptied = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
+    _stream_point(emptied, START, Point(0.6, 0.0, 0.0))
+    _stream_point(emptied, START + NS, Point(0.9, 0.0, 0.0))  # held 1 s: blended
+    _stream_point(emptied, START + NS + 10_000_000, Point(0.9, 0.0, 0.0))
+    emptied.forget_after(START - 1)
+    assert emptied.current is None and emptied.rejoin is None

@@ -78,7 +78,7 @@ BACK_BOUND = 20e-3
 TRACKING_BACK_NS = 2_000_000_000  # ... within 2 s of the loop closing again (seen 0.9-1.4 s)
 # A restarted reference generator: judged from the probe's first reference, but the controller
 # may match the new publisher later (seen: the joint held 1.2 s more while the probe had the
-# stream), then the stream is blended in (trajectory.rejoin_acceleration: 0.3-0.5 s).
+# stream), then the stream is blended in (trajectory.rejoin_acceleration: up to 0.9 s).
 REFERENCE_BACK_NS = 3_500_000_000
 BACK_WATCH_S = 10.0  # how long a transient past its bound is watched on
 # A restarted plant is a new joint at rest at its initial angle, up to 0.2 rad and 0.63 rad/s

@@ -1,5 +1,5 @@
 """
-The per-sample paths of the plant and the allocator, called directly on a controlled clock.
+The per-sample paths of the plant, the allocator and the controller, on a controlled clock.
 
 The plant's real-time stepping: the period after a sample is simulated when the answer
 arrives, the tick only publishes, and a sample is the simulated state at its stamp (checked
@@ -303,3 +303,42 @@ def test_allocator_compares_no_forces_while_the_plant_holds_on_its_safe_output(m
     for msg in one_sided[150:]:
         node.on_actuators(msg)
     assert node.detected_failures() == ['actuator_1']
+
+
+def test_controller_blends_a_stream_that_resumes_while_it_holds(make_node):
+    """The controller's track takes trajectory.rejoin_acceleration, live; reports the blend."""
+    from dualjoint_ros.core.signals import JointReading, ReferencePoint, ReferencePreview
+    from dualjoint_ros.nodes.joint_controller import JointControllerNode
+    from msg_adapters import joint_reading_to_msg, reference_to_msg
+    node = make_node(JointControllerNode)
+    start = node.now_ns()
+    clock = [start]
+    node.now_ns = lambda: clock[0]
+    Recorder(node.publisher)
+
+    def sample(k, gamma=0.6):
+        clock[0] = start + k * 2_000_000
+        node.on_state(joint_reading_to_msg(JointReading(gamma, 0.0, 0.0), clock[0]))
+
+    def stream(position):
+        node.on_reference(reference_to_msg(ReferencePreview(
+            clock[0], (0,), (ReferencePoint(position, 0.0, 0.0),))))
+    for k in range(1, 101):  # 0.2 s of samples, no reference: it holds 0.6 rad
+        sample(k)
+    stream(0.9)  # a generator starting 0.3 rad away: blended in over 0.42 s
+    sample(101)
+    assert node.track.sample(clock[0]).position == pytest.approx(0.6, abs=1e-4)
+    _, _, values = node.diagnostic_report(clock[0])
+    assert float(values['reference_rejoin_left_s']) == pytest.approx(0.42, abs=0.01)
+    assert _set_parameter(node, 'trajectory.rejoin_acceleration', 0.0)
+    node.track.hold(0.6, clock[0])
+    for k in range(102, 152):  # held again, then the stream jumps in: no blend
+        sample(k)
+    stream(0.9)
+    sample(152)
+    assert node.track.sample(clock[0]).position == 0.9
+
+
+def _set_parameter(node, name, value):
+    from rclpy.parameter import Parameter
+    return node.set_parameters([Parameter(name, value=value)])[0].successful

@@ -116,6 +116,7 @@ def _set(node, name, value):
     ('inertia_estimate', -1.0, ['inertia_estimate', 'out of range']),
     ('inertia_estimate', math.nan, ['inertia_estimate']),
     ('torque_limit', math.inf, ['torque_limit']),
+    ('trajectory.rejoin_acceleration', 0.01, ['trajectory.rejoin_acceleration', 'minutes']),
 ])
 def test_controller_refuses_invalid_values_with_a_reason(make_node, name, value, words):
     from dualjoint_ros.nodes.joint_controller import JointControllerNode
