@@ -248,13 +248,16 @@ class Rejoin:
     s''(p - q) + 2 s'(p' - q'), stays within the acceleration given while p - q changes at
     the rate it had at the start: (10 / sqrt 3) |gap| / T^2 + (10 / sqrt 3 + 3.75) |slip| / T
     at most, gap and slip the differences of position and velocity at the start (a 0.4 rad gap
-    at rest at 10 rad/s^2: 0.48 s; the same, the stream at 0.63 rad/s: 0.87 s).
+    at rest at 10 rad/s^2: 0.48 s; the same, the stream at 0.63 rad/s: 0.87 s), and at most
+    MAX_DURATION (an absurd held angle, such as a first measurement of 1e308 rad, would
+    otherwise ask for an endless or non-finite blend).
     """
 
     __slots__ = ('origin', 'start_ns', 'end_ns', 'duration')
 
     GAP_FACTOR = 10.0 / math.sqrt(3.0)  # max |s''| T^2
     SLIP_FACTOR = GAP_FACTOR + 3.75  # max |s''| T^2 + 2 max |s'| T
+    MAX_DURATION = 60.0  # s
 
     def __init__(self, origin, start_ns, first, acceleration):
         """
@@ -267,8 +270,9 @@ class Rejoin:
         before = _sample(*origin, start_ns)
         gap, slip = abs(first.position - before.position), abs(first.velocity - before.velocity)
         b = self.SLIP_FACTOR * slip
-        self.duration = (b + math.sqrt(b * b + 4.0 * acceleration * self.GAP_FACTOR * gap)) / (
+        duration = (b + math.sqrt(b * b + 4.0 * acceleration * self.GAP_FACTOR * gap)) / (
             2.0 * acceleration)
+        self.duration = duration if duration < self.MAX_DURATION else self.MAX_DURATION
         self.end_ns = start_ns + int(round(self.duration * 1e9))
 
     def cut(self, time_ns):

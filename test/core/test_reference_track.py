@@ -239,3 +239,14 @@ def test_simulated_time_going_back_drops_a_blend_that_starts_later_or_has_no_tra
     _stream_point(emptied, START + NS + 10_000_000, Point(0.9, 0.0, 0.0))
     emptied.forget_after(START - 1)
     assert emptied.current is None and emptied.rejoin is None
+
+
+def test_an_absurd_held_angle_gives_a_bounded_finite_blend():
+    """A first measurement of 1e308 rad held, then a stream: no overflow, at most 60 s."""
+    track = ReferenceTrack(LIMITS, rejoin_acceleration=10.0)
+    track.hold(1e308, START)
+    _stream_point(track, START + NS, Point(0.6, 0.5, 0.0))
+    assert track.rejoin.duration == 60.0
+    for t in (START + NS, START + 2 * NS, START + 61 * NS):
+        point = track.sample(t)
+        assert all(math.isfinite(v) for v in (point.position, point.velocity, point.acceleration))
