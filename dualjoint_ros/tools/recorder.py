@@ -65,7 +65,7 @@ FLUSH_PERIOD = 0.5  # s, default time between two flushes to the file
 PROGRESS_PERIOD = 1.0  # s
 DRAIN_TIME = 0.2  # s, longest time spent taking already received messages after a signal
 DRAIN_QUIET = 0.05  # s without a message that ends the drain
-RECORD_DEPTH = 1000  # samples queued per subscription (2 s of a 500 Hz topic)
+RECORD_DEPTH = 5000  # samples queued per subscription (10 s at 500 Hz, as a lockstep plant keeps)
 
 
 class TopicSpec(NamedTuple):

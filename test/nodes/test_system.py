@@ -34,6 +34,11 @@ NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocato
          'reference_generator')
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                         reliability=ReliabilityPolicy.RELIABLE)
+# The lockstep run goes on past the window while the probe catches up: its reader keeps every
+# sample until taken (with 2000 kept, a lagging probe lost the window's oldest: 1116 of 2000
+# received in CI, with the plant's history at 5000).
+LOCKSTEP_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
+                                 reliability=ReliabilityPolicy.RELIABLE)
 
 
 def start_system(processes, *ros_args, label=''):
@@ -329,13 +334,14 @@ def _lockstep_run(tmp_path, label, composed=False):
     composed lockstep loop runs 4 s of simulated time before a probe would discover it).  The
     probe records the serialized samples and reads them afterwards; a loaded machine that
     stands the probe still gets the samples it missed resent from the lockstep plant's
-    history (qos.LOCKSTEP_SAMPLE_HISTORY; with 10 kept, 92 of 2000 were seen once in CI).
+    history (qos.LOCKSTEP_SAMPLE_HISTORY; with 10 kept, 92 of 2000 were seen once in CI),
+    and the probe's reader keeps what it has not taken yet (LOCKSTEP_RECORD_QOS).
     """
     domain = next_domain_id()
     processes = Processes(domain, tmp_path)
     probe = Probe(domain)
     try:
-        truth = probe.collect(JointState, 'joint/true_state', RECORD_QOS, raw=True)
+        truth = probe.collect(JointState, 'joint/true_state', LOCKSTEP_RECORD_QOS, raw=True)
         settings = tmp_path / f'{label}_sine.yaml'
         settings.write_text('reference_generator:\n  ros__parameters:\n    profile: sine\n'
                             'hydraulic_plant:\n  ros__parameters:\n    autostart: false\n')
