@@ -760,8 +760,11 @@ def plant_stalls(system, start_ns, end_ns):
     total adds every gap beyond two periods, less one period each (two back-to-back stalls
     of 1 s seen in CI after a kill: Fast DDS's shared-memory health check of a dead reader's
     port, run inside a send).  A plant not scheduled cannot centre its valves meanwhile.
+    The window's ends close a gap too: a plant that stood still from before a kill until
+    end_ns sent no sample to end it (CI: the allocator killed, no plant sample for the 1 s up
+    to its restart, measured as 2.6 ms without them).
     """
-    stamps = plant_stamps(system, start_ns, end_ns)
+    stamps = [start_ns, *plant_stamps(system, start_ns, end_ns), end_ns]
     gaps = [b - a for a, b in zip(stamps, stamps[1:])]
     return max(gaps, default=0), sum(gap - SAMPLE_PERIOD_NS for gap in gaps
                                      if gap > 2 * SAMPLE_PERIOD_NS)

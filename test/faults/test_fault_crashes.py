@@ -274,9 +274,10 @@ def test_kill_9_node_others_survive_loop_goes_safe_and_tracks_again(system, name
     assert all(survivors.values()), survivors
     assert alive, system.alive()
     if name != 'hydraulic_plant' and safe is None and plant_stall > FROZEN_NS:
-        # Seen once in a CI run (kill -9 force_allocator): the plant published nothing for
+        # Seen in two CI runs (kill -9 force_allocator): the plant published nothing for
         # seconds right after the kill, so it neither centred its valves nor reported; the
-        # controller went safe 51 ms after the kill for lack of joint/state.  Suspected cause:
+        # controller went safe 51 ms after the kill for lack of joint/state (the second time
+        # 2008 ms, its own watchdog 2 s late: it stood still too).  Suspected cause:
         # Fast DDS's shared-memory transport blocking a publisher whose subscriber process was
         # SIGKILLed.  Not a defect of the control code; left open (docs/safety.md).
         pytest.xfail(f'the plant itself stood still for {ms(plant_stall):.0f} ms after '
