@@ -41,7 +41,7 @@ from dualjoint_ros.tools.experiment_scenarios import (
     SCENARIOS,
 )
 from dualjoint_ros.tools.experiment_summary import write_summary
-from dualjoint_ros.tools.lifecycle import LifecycleClient, LifecycleError
+from dualjoint_ros.tools.lifecycle import LifecycleClient, LifecycleError, up
 from dualjoint_ros.tools.processes import ProcessGroup, raise_interrupt, write_params_file
 from msg_adapters import node_statuses
 
@@ -256,22 +256,18 @@ def _start_last_node(watcher, group, params):
         group.check_alive()
         watcher.spin(seconds)
     lifecycle = LifecycleClient(watcher.node, spin=spin, timeout=STALL_TIMEOUT)
-    name = f'/{LAST_NODE}'
-    states = lifecycle.wait_for_state([name], 'unconfigured', START_TIMEOUT)
-    if states[name] != 'unconfigured':
-        raise ExperimentError(f'{LAST_NODE} did not start: {states[name]}; logs in '
-                              f'{group.log_dir}')
-    for transition in ('configure', 'activate'):
-        if transition == 'activate':
-            _wait_for_recorder(watcher, group, publishers=('joint/effort_command',))
-            spin(MATCH_MARGIN)
-        try:
-            done = lifecycle.change_state(name, transition)
-        except LifecycleError as error:
-            raise ExperimentError(f'{LAST_NODE}: {error}; logs in {group.log_dir}') from None
-        if not done:
-            raise ExperimentError(f'{LAST_NODE} refused to {transition}; its log:\n'
-                                  f'{group.tail(LAST_NODE)}')
+
+    def recorder_hears_it():
+        _wait_for_recorder(watcher, group, publishers=('joint/effort_command',))
+        spin(MATCH_MARGIN)
+    said = []
+    try:
+        ready = up(lifecycle, [f'/{LAST_NODE}'], START_TIMEOUT, said.append, recorder_hears_it)
+    except LifecycleError as error:
+        raise ExperimentError(f'{LAST_NODE}: {error}; logs in {group.log_dir}') from None
+    if not ready:
+        raise ExperimentError(f'{LAST_NODE} did not come up ({"; ".join(said)}); its log:\n'
+                              f'{group.tail(LAST_NODE)}')
 
 
 def _simulate(spec, duration, period_ns, run_dir, first_domain, progress):

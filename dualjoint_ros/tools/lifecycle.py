@@ -134,13 +134,20 @@ class LifecycleClient:
             self._spin(0.1)
 
 
-def up(client, node_names, timeout, say=print):
-    """Configure all, check all inactive, activate all; return True if every step held."""
+def up(client, node_names, timeout, say=print, before_activate=None):
+    """
+    Configure all, check all inactive, activate all; return True if every step held.
+
+    before_activate(), if given, runs once all are inactive, before the first activation
+    (for a caller that must see the nodes' publishers matched first).
+    """
     for state, transition in (('unconfigured', 'configure'), ('inactive', 'activate')):
         states = client.wait_for_state(node_names, state, timeout)
         if any(value != state for value in states.values()):
             say(f'not all {state}: {states}')
             return False
+        if transition == 'activate' and before_activate is not None:
+            before_activate()
         for name in node_names:
             if not client.change_state(name, transition):
                 say(f'{name}: {transition} failed (now {client.get_state(name)})')
