@@ -14,6 +14,7 @@ import time
 import pytest
 import rclpy
 from sensor_msgs.msg import JointState
+from test_parameters import _set
 
 from dualjoint_ros.core.allocation import allocate
 from dualjoint_ros.core.signals import ActuatorReading, EffortCommand, ForceCommand
@@ -330,15 +331,10 @@ def test_controller_blends_a_stream_that_resumes_while_it_holds(make_node):
     assert node.track.sample(clock[0]).position == pytest.approx(0.6, abs=1e-4)
     _, _, values = node.diagnostic_report(clock[0])
     assert float(values['reference_rejoin_left_s']) == pytest.approx(0.42, abs=0.01)
-    assert _set_parameter(node, 'trajectory.rejoin_acceleration', 0.0)
+    assert _set(node, 'trajectory.rejoin_acceleration', 0.0).successful
     node.track.hold(0.6, clock[0])
     for k in range(102, 152):  # held again, then the stream jumps in: no blend
         sample(k)
     stream(0.9)
     sample(152)
     assert node.track.sample(clock[0]).position == 0.9
-
-
-def _set_parameter(node, name, value):
-    from rclpy.parameter import Parameter
-    return node.set_parameters([Parameter(name, value=value)])[0].successful
