@@ -208,8 +208,11 @@ def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_p
     # span without a true state seen that ends after the last command.  An observer not
     # scheduled loses samples too (CI: none seen from 13 ms after the cut until a centred one
     # 835 ms later): a span longer than the bound leaves the centring untimed (said below).
-    stamps = sorted(e[2] for e in at_plant.arrivals('T', cut - 2_000_000_000)
-                    if cut - 1_000_000_000 <= e[2] <= (safe or restored))
+    # The last command opens the span: with no sample seen from it to the first centred
+    # one (CI: none at all before it), the whole span is unseen.
+    stamps = sorted([last_command or cut] + [
+        e[2] for e in at_plant.arrivals('T', cut - 2_000_000_000)
+        if cut - 1_000_000_000 <= e[2] <= (safe or restored)])
     unseen = max((b - a for a, b in zip(stamps, stamps[1:])
                   if last_command and b > last_command), default=0)
     controller_safe = next((e[2] for e in at_loop.arrivals('E', cut, restored) if e[3]), None)
