@@ -11,7 +11,9 @@ Two models reproduce that, both **[estimate]** (physics.md, "Hydraulic actuator 
 
 Both share ``step(force_command, piston_velocity, dt) -> force``, ``reset()`` and ``force``,
 and ``hold(piston_velocity, dt) -> force``: the valves centred, the safe state of a
-valve-controlled actuator (see "Valves centred" below).
+valve-controlled actuator (see "Valves centred" below).  ``advance(force_command,
+piston_velocity, dt, centred)`` is either of them without the input checks, for the plant,
+which checks its inputs once per period and calls it in every substep.
 Sign convention: a positive force extends the actuator and a positive piston velocity is
 rho_dot_i, so that the joint torque is tau = J^T f (eq. 6).
 
@@ -119,13 +121,17 @@ class ValveChamberForceLoop:
 
     Integration: Heun's method (explicit RK2) on (x_v, P_L), with the command and the piston
     velocity held over the call and internal substeps of at most ``max_substep``
-    (default 5e-5 s, i.e. 12.7 substeps per spool time constant; the closed loop's poles near
-    860 rad/s give h |s| < 0.05).
+    (default 1e-4 s, the plant's own substep, so one Heun step per plant substep: 6.4
+    substeps per spool time constant; the closed loop's poles near 860 rad/s give
+    h |s| < 0.09, well inside RK2's stability region).  Halving it to 5e-5 s changes the
+    blocked-piston bandwidths by less than 0.2 Hz (98.9 / 78.9 / 50.2 Hz at 20 / 300 /
+    510 N) and the tracking error of a 5 s closed-loop run (PID, 0.3 rad sine at 1 Hz, 1 kHz)
+    by 0.0001 mrad RMS (19.4733 against 19.4734).
     """
 
     def __init__(self, bulk_modulus=2.0e8, total_volume=1.0e-4, piston_area=2.0e-4,
                  supply_pressure=4.0e6, max_flow=6.1e-5, force_gain=4.8e-3, leakage=1.0e-13,
-                 spool_bandwidth_hz=250.0, force_limit=510.0, max_substep=5.0e-5,
+                 spool_bandwidth_hz=250.0, force_limit=510.0, max_substep=1.0e-4,
                  velocity_compensation=1.0):
         """Validate the parameters (SI units) and start from rest: x_v = 0, P_L = 0."""
         self.bulk_modulus = positive_number('bulk_modulus', bulk_modulus, HydraulicsError)
@@ -204,12 +210,10 @@ class ValveChamberForceLoop:
         """
         force_command, piston_velocity, dt = _check_step_inputs(
             force_command, piston_velocity, dt)
-        self.valves_centred = False
         if dt == 0.0:
+            self.valves_centred = False
             return self.force
-        limit = self.force_limit
-        command = limit if force_command > limit else max(force_command, -limit)
-        return self._advance(command, piston_velocity, dt, False)
+        return self.advance(force_command, piston_velocity, dt, False)
 
     def hold(self, piston_velocity, dt):
         """
@@ -219,56 +223,68 @@ class ValveChamberForceLoop:
         motion, F' = -k x_p' - F / tau_L (module docstring).  Returns the force (N).
         """
         _, piston_velocity, dt = _check_step_inputs(0.0, piston_velocity, dt)
-        self.valves_centred = True
         if dt == 0.0:
+            self.valves_centred = True
             return self.force
-        return self._advance(0.0, piston_velocity, dt, True)
+        return self.advance(0.0, piston_velocity, dt, True)
 
-    def _advance(self, command, piston_velocity, dt, centred):
+    def advance(self, force_command, piston_velocity, dt, centred):
+        """
+        ``step`` (or ``hold`` if centred) without the input checks; return the force (N).
+
+        For a caller that checked its inputs once for many calls (the plant, once per period):
+        force_command and piston_velocity finite floats, dt > 0 s, centred a bool.  Integrates
+        (x_v, P_L) over dt by Heun (RK2) substeps of at most max_substep: each evaluates the
+        right-hand side (class docstring) at the state and at its Euler prediction, averages
+        the two rates, then applies the relief-valve clamp.  The right-hand side is written
+        once, in the loop over the two stages; the parameters are read once per call.
+        """
+        self.valves_centred = centred
+        limit = self.force_limit
+        command = limit if force_command > limit else max(force_command, -limit)
         count = max(int(math.ceil(dt / self.max_substep - 1e-9)), 1)
         h = dt / count
-        for _ in range(count):
-            self._heun(command, piston_velocity, h, centred)
-        return self.piston_area * self._pressure
-
-    def _rates(self, spool, pressure, command, displacement_flow, centred=False):
-        """Return (x_v', P_L') for the given state (the model's right-hand side)."""
-        if centred:  # valves centred: the spool is driven to null, the force loop is off
-            u = 0.0
-        else:
-            u = self.force_gain * (command - self.piston_area * pressure) + (
-                self._flow_feedforward * displacement_flow)
-            if u > 1.0:
-                u = 1.0
-            elif u < -1.0:
-                u = -1.0
-        supply = self.supply_pressure
-        if spool >= 0.0:
-            arg = (supply - pressure) / supply
-        else:
-            arg = (supply + pressure) / supply
-        flow = self.max_flow * spool * math.sqrt(arg) if arg > 0.0 else 0.0
-        spool_rate = (u - spool) / self.spool_time_constant
-        pressure_rate = self._capacitance_gain * (
-            flow - self.leakage * pressure - displacement_flow)
-        return spool_rate, pressure_rate
-
-    def _heun(self, command, piston_velocity, h, centred=False):
-        """Take one Heun (RK2) substep of length h, then apply the relief-valve clamp."""
-        displacement_flow = self.piston_area * piston_velocity
+        half_h = 0.5 * h
+        area = self.piston_area
+        displacement_flow = area * piston_velocity
+        supply, max_flow, leakage = self.supply_pressure, self.max_flow, self.leakage
+        capacitance, tau_v = self._capacitance_gain, self.spool_time_constant
+        gain, limit = self.force_gain, self._pressure_limit
+        feedforward = self._flow_feedforward * displacement_flow
+        sqrt = math.sqrt
         spool, pressure = self._spool, self._pressure
-        ds1, dp1 = self._rates(spool, pressure, command, displacement_flow, centred)
-        ds2, dp2 = self._rates(spool + h * ds1, pressure + h * dp1, command, displacement_flow,
-                               centred)
-        spool += 0.5 * h * (ds1 + ds2)
-        pressure += 0.5 * h * (dp1 + dp2)
-        limit = self._pressure_limit
-        if pressure > limit:
-            pressure = limit
-        elif pressure < -limit:
-            pressure = -limit
+        for _ in range(count):
+            start_spool, start_pressure = spool, pressure
+            spool_sum = pressure_sum = 0.0
+            for _stage in (1, 2):  # the rates at the state, then at its Euler prediction
+                if centred:  # valves centred: the spool is driven to null, force loop off
+                    u = 0.0
+                else:
+                    u = gain * (command - area * pressure) + feedforward
+                    if u > 1.0:
+                        u = 1.0
+                    elif u < -1.0:
+                        u = -1.0
+                if spool >= 0.0:
+                    arg = (supply - pressure) / supply
+                else:
+                    arg = (supply + pressure) / supply
+                flow = max_flow * spool * sqrt(arg) if arg > 0.0 else 0.0
+                spool_rate = (u - spool) / tau_v
+                pressure_rate = capacitance * (flow - leakage * pressure - displacement_flow)
+                spool_sum += spool_rate
+                pressure_sum += pressure_rate
+                spool = start_spool + h * spool_rate
+                pressure = start_pressure + h * pressure_rate
+            spool = start_spool + half_h * spool_sum
+            pressure = start_pressure + half_h * pressure_sum
+            if pressure > limit:
+                pressure = limit
+            elif pressure < -limit:
+                pressure = -limit
         self._spool = spool
         self._pressure = pressure
+        return area * pressure
 
 
 class RateLimitedForceLoop:
@@ -332,12 +348,46 @@ class RateLimitedForceLoop:
         """
         force_command, piston_velocity, dt = _check_step_inputs(
             force_command, piston_velocity, dt)
-        if self.valves_centred:  # resume force control from the held force
-            self.valves_centred = False
-            self._lagged = self._force
         if dt == 0.0:
+            self._end_hold()
             return self._force
+        return self.advance(force_command, piston_velocity, dt, False)
+
+    def hold(self, piston_velocity, dt):
+        """
+        Advance by dt s with the valves centred and the piston velocity x_p' (m/s) held.
+
+        F' = -k x_p' - k c_r F (class docstring), exact over the call.  Returns the force (N).
+        """
+        _, piston_velocity, dt = _check_step_inputs(0.0, piston_velocity, dt)
+        if dt == 0.0:
+            self.valves_centred = True
+            return self._force
+        return self.advance(0.0, piston_velocity, dt, True)
+
+    def advance(self, force_command, piston_velocity, dt, centred):
+        """
+        ``step`` (or ``hold`` if centred) without the input checks; return the force (N).
+
+        For a caller that checked its inputs once for many calls (the plant, once per period):
+        force_command and piston_velocity finite floats, dt > 0 s, centred a bool.
+        """
         limit = self.force_limit
+        if centred:
+            self.valves_centred = True
+            stiffness = self.hold_stiffness
+            relax = stiffness * self.hold_creep_rate  # 1 / tau_L
+            force = self._force
+            if relax > 0.0:
+                decay = math.exp(-relax * dt)
+                force = force * decay - piston_velocity / self.hold_creep_rate * (1.0 - decay)
+            else:
+                force -= stiffness * piston_velocity * dt
+            force = limit if force > limit else max(force, -limit)
+            self._force = force
+            self._lagged = force
+            return force
+        self._end_hold()
         command = limit if force_command > limit else max(force_command, -limit)
         count = max(int(math.ceil(dt / self.max_substep - 1e-9)), 1)
         h = dt / count
@@ -362,29 +412,11 @@ class RateLimitedForceLoop:
         self._lagged, self._force = lagged, force
         return force
 
-    def hold(self, piston_velocity, dt):
-        """
-        Advance by dt s with the valves centred and the piston velocity x_p' (m/s) held.
-
-        F' = -k x_p' - k c_r F (class docstring), exact over the call.  Returns the force (N).
-        """
-        _, piston_velocity, dt = _check_step_inputs(0.0, piston_velocity, dt)
-        self.valves_centred = True
-        if dt == 0.0:
-            return self._force
-        stiffness = self.hold_stiffness
-        relax = stiffness * self.hold_creep_rate  # 1 / tau_L
-        force = self._force
-        if relax > 0.0:
-            decay = math.exp(-relax * dt)
-            force = force * decay - piston_velocity / self.hold_creep_rate * (1.0 - decay)
-        else:
-            force -= stiffness * piston_velocity * dt
-        limit = self.force_limit
-        force = limit if force > limit else max(force, -limit)
-        self._force = force
-        self._lagged = force
-        return force
+    def _end_hold(self):
+        """Leave a hold: force control resumes from the held force (the lag starts there)."""
+        if self.valves_centred:
+            self.valves_centred = False
+            self._lagged = self._force
 
 
 def make_force_loop(model='valve_chamber', **kwargs):

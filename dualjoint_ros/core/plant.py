@@ -214,9 +214,9 @@ class JointPlant:
         """
         Validate every parameter (SI units, angles in rad) and reset to initial_angle.
 
-        ``force_loop_factory`` (a callable returning an object with ``step``, ``hold``,
-        ``reset`` and ``force``, as in hydraulics) replaces ``force_model`` and
-        ``force_loop_options`` when given.
+        ``force_loop_factory`` (a callable returning an object with ``advance``, ``reset``
+        and ``force``, as in hydraulics) replaces ``force_model`` and ``force_loop_options``
+        when given.
         """
         if geometry is None:
             geometry = Geometry()
@@ -272,9 +272,9 @@ class JointPlant:
         self.force_model = force_model
         self.force_loops = (force_loop_factory(), force_loop_factory())
         for loop in self.force_loops:
-            if not all(hasattr(loop, name) for name in ('step', 'hold', 'reset', 'force')):
-                raise PlantError('force_loop_factory must return objects with step(), '
-                                 f'hold(), reset() and force, got {loop!r}')
+            if not all(hasattr(loop, name) for name in ('advance', 'reset', 'force')):
+                raise PlantError('force_loop_factory must return objects with advance(), '
+                                 f'reset() and force, got {loop!r}')
         self.set_disturbance(Disturbance() if disturbance is None else disturbance)
         self._seed = _check_seed(seed)
         self._noise_std = (self.length_noise_std, self.length_noise_std,
@@ -457,13 +457,13 @@ class JointPlant:
         if active_2:
             force_2 = self._forces[1]
         if valves_centred:
-            step_1, step_2 = (self._hold_step(loop) for loop in self.force_loops)
             if self._hold_angle is None:
                 self._hold_angle, self._hold_time = self._gamma, self._time
         else:
-            step_1 = self.force_loops[0].step
-            step_2 = self.force_loops[1].step
             self._hold_angle = self._hold_time = None
+        # The inputs are checked above, once for the period: the substeps use the loops'
+        # unchecked advance (step, or hold with the valves centred).
+        advance_1, advance_2 = self.force_loops[0].advance, self.force_loops[1].advance
 
         geometry = self.geometry
         psi, r = geometry.psi, geometry.r
@@ -486,9 +486,9 @@ class JointPlant:
             j_1 = lr * sin(gamma) / sqrt(base - two_lr * cos(gamma))
             j_2 = -lr * sin(psi - gamma) / sqrt(base - two_lr * cos(psi - gamma))
             if active_1:
-                force_1 = step_1(command_1, j_1 * gamma_dot, h)
+                force_1 = advance_1(command_1, j_1 * gamma_dot, h, valves_centred)
             if active_2:
-                force_2 = step_2(command_2, j_2 * gamma_dot, h)
+                force_2 = advance_2(command_2, j_2 * gamma_dot, h, valves_centred)
             torque = j_1 * force_1 + j_2 * force_2 - viscous * gamma_dot
             if coulomb:
                 torque -= coulomb * tanh(gamma_dot * inv_v_eps)
@@ -523,12 +523,6 @@ class JointPlant:
                 f'{name} must lie within the end stops [{lower:.4g}, {upper:.4g}] rad, '
                 f'got {angle!r}')
         return angle
-
-    @staticmethod
-    def _hold_step(loop):
-        """Return step(command, piston_velocity, h) of a loop holding: the command is ignored."""
-        hold = loop.hold
-        return lambda _command, piston_velocity, h: hold(piston_velocity, h)
 
     @staticmethod
     def _sensor_index(sensor):

@@ -17,16 +17,18 @@ from dualjoint_ros.core.trajectory import DemoSequence, ReferenceProfile
 
 # The lockstep ROS system (test/nodes/test_system.py: config/dualjoint.yaml + lockstep.yaml +
 # profile sine, i.e. offset 0.785, amplitude 0.3 rad, 0.5 Hz, PID defaults, seed 1) was run
-# once and joint/true_state recorded.  Its RMS of gamma_des - gamma over 4-8 s of simulated
-# time was 2.4879 mrad (2001 samples), and these true angles (rad) at three stamps (ns):
-LOCKSTEP_SINE_RMS = 2.4879003257304326e-3
+# once and joint/true_state recorded (again since the force loop integrates in 1e-4 s
+# substeps; test_system checks that run against simulate() bit for bit).  Its RMS of
+# gamma_des - gamma over 4-8 s of simulated time was 2.4879 mrad (2001 samples), and these
+# true angles (rad) at three stamps (ns):
+LOCKSTEP_SINE_RMS = 2.4879277722866435e-3
 LOCKSTEP_SINE_GAMMA = {
-    4_000_000_000: 0.7816838074901786,
-    6_000_000_000: 0.7813446693991849,
-    8_000_000_000: 0.7814514317066472,
+    4_000_000_000: 0.7816838600207114,
+    6_000_000_000: 0.7813445574776725,
+    8_000_000_000: 0.7814515248617941,
 }
 # The same run with inertia_estimate 0.2 (the paper's underestimated inertia): 136.17 mrad.
-LOCKSTEP_UNDERESTIMATED_RMS = 0.1361679427300893
+LOCKSTEP_UNDERESTIMATED_RMS = 0.13616737535237153
 
 SINE = ReferenceProfile('sine')  # 0.3 rad at 0.5 Hz about 0.785 rad, as the lockstep test
 QUIET_PLANT = {'length_noise_std': 0.0, 'length_quantization': 0.0, 'velocity_noise_std': 0.0,
@@ -208,10 +210,7 @@ class DeadForceLoop:
 
     force = 0.0
 
-    def step(self, force_command, piston_velocity, dt):
-        return 0.0
-
-    def hold(self, piston_velocity, dt):
+    def advance(self, force_command, piston_velocity, dt, centred):
         return 0.0  # no pressure: centred valves hold nothing either
 
     def reset(self):

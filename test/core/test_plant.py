@@ -27,12 +27,10 @@ class IdealForce:
     def reset(self):
         self.force = 0.0
 
-    def step(self, force_command, piston_velocity, dt):
-        self.force = force_command
+    def advance(self, force_command, piston_velocity, dt, centred):
+        if not centred:  # held: no oil column to model, the force stays as it was
+            self.force = force_command
         return self.force
-
-    def hold(self, piston_velocity, dt):
-        return self.force  # no oil column to model: the force stays as it was
 
 
 def _run(plant, seconds, command_1=0.0, command_2=0.0):
@@ -549,7 +547,7 @@ def test_a_hold_goes_on_across_calls_and_a_new_one_starts_where_the_joint_is():
     ({'initial_angle': 2.0}, 'initial_angle must lie within the end stops'),
     ({'force_model': 'servo'}, r"force_model must be one of \('valve_chamber', 'rate_limited'\)"),
     ({'force_loop_factory': 3}, 'force_loop_factory must be callable'),
-    ({'force_loop_factory': object}, r'must return objects with step\(\), hold\(\)'),
+    ({'force_loop_factory': object}, r'must return objects with advance\(\), reset\(\)'),
     ({'max_substep': 5e-3}, 'max_substep must be <= 0.001 s'),
     ({'max_substep': 0.0}, 'max_substep must be > 0'),
     ({'geometry': (1.0, 0.05, 0.2)}, 'geometry must be a Geometry'),
