@@ -8,9 +8,10 @@
   (in brackets); transports, QoS and ROS_AUTOMATIC_DISCOVERY_RANGE are left to rmw_fastrtps:
   - a new participant announces itself 20 times, 50 ms apart [5 times, 100 ms apart], so a
     node started on a loaded machine is heard by the others at once;
-  - every participant announces itself every 0.5 s [3 s]: measured, a restarted node that
-    the others did not hear from its first burst waited for the next periodic announcement,
-    0.1-3.5 s with the defaults;
+  - every participant announces itself every 0.1 s [3 s]: measured, a restarted node
+    waited for the others' next periodic announcement before its topics matched, up to 3 s
+    with the defaults and up to 0.5 s with a 0.5 s period.  The price, measured with six
+    idle participants: 0.6 % of a core each (0.1 % with 0.5 s);
   - the lease (a participant that stopped announcing is dropped) stays at the default 20 s:
     a 3 s lease was tried and, on a machine loaded to 9 runnable processes per core, dropped
     a live participant and left two nodes unmatched for more than 30 s.
@@ -30,7 +31,7 @@
             </initialAnnouncements>
             <leaseAnnouncement>
               <sec>0</sec>
-              <nanosec>500000000</nanosec>
+              <nanosec>100000000</nanosec>
             </leaseAnnouncement>
           </discovery_config>
         </builtin>

@@ -2,13 +2,15 @@ r"""
 rejoin: how soon the loop closes again after one of its nodes is killed (kill -9) and restarted.
 
 Starts the five nodes as separate processes on a fresh ROS_DOMAIN_ID restricted to localhost,
-tracking a sine (0.2 rad at 0.5 Hz about 0.785 rad, so the actuators always push), and records
-the plant's joint/true_state in this process.  Then, ``--repeats`` times: kill -9 the node,
-wait until the actuator torque is gone (the watchdogs downstream went safe), leave it dead for
-``--dead`` s, restart it with the same arguments and take the time from the restart (just
-before the process is started) to the first plant sample with actuator torque again (the loop
-answers the plant again).  That time is Python start-up and the node's set-up (until it logs
-"running"), then discovery and one loop pass.  With ``--profile FILE`` every process (and
+tracking a sine (0.2 rad at 0.5 Hz about 0.785 rad), and records the plant's joint/true_state
+in this process.  Then, ``--repeats`` times: kill -9 the node, wait until the plant holds
+(its valves centred: the truth sample's frame_id is ``valves_centred``; the watchdogs
+downstream went safe), leave it dead for ``--dead`` s, restart it with the same arguments and
+take the time from the restart (just before the process is started) to the first plant sample
+that obeys force commands again (the loop answers the plant again).  The held joint's torque
+is not the signal: the centred valves trap the oil, and its force with them.  That time is
+Python start-up and the node's set-up (until it logs "running"), then discovery and one loop
+pass.  With ``--profile FILE`` every process (and
 this one) loads the Fast DDS XML profile FILE through FASTRTPS_DEFAULT_PROFILES_FILE, as a
 stock Jazzy user would.
 
@@ -16,9 +18,10 @@ stock Jazzy user would.
     python3 -m dualjoint_ros.tools.rejoin --node joint_controller --profile \
         config/fastdds_fast_discovery.xml
 
-For a restarted plant the time is read from its first truth sample that the recorder here sees
-with torque; the recorder discovers the new plant like the other nodes do, and the plant builds
-its truth only while a subscriber is matched, so a late match shows as a later time.
+For a restarted plant the time is read from its first truth sample that the recorder here
+sees obeying commands; the recorder discovers the new plant like the other nodes do, and the
+plant builds its truth only while a subscriber is matched, so a late match shows as a later
+time.
 """
 
 import argparse
@@ -41,16 +44,15 @@ from dualjoint_ros.core.metrics import percentile
 from dualjoint_ros.tools.benchmark.figures import SYSTEM_NODES
 from dualjoint_ros.tools.benchmark.measurement import child_environment, executable
 from dualjoint_ros.tools.processes import ProcessGroup, wait_until, write_params_file
-from msg_adapters import stamp_to_ns
+from msg_adapters import stamp_to_ns, VALVES_CENTRED
 
 __all__ = ['main', 'measure_rejoin', 'RejoinError']
 
 PROFILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
-# Nodes whose loss stops the actuation (the reference generator's does not: the controller
-# holds), so the restart is seen on the plant's torque.
+# Nodes whose loss makes the plant hold (the reference generator's does not: the controller
+# holds), so the restart is seen on the plant's hold mark.
 LOOP_NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator')
 SINE = {'profile': 'sine', 'offset': 0.785, 'amplitude': 0.2, 'frequency_hz': 0.5}
-SAFE_TORQUE = 0.05  # N m: actuator torque on joint/true_state with both valves centred
 TRUTH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE)
 DEFAULT_DOMAIN_ID = 88
@@ -61,7 +63,7 @@ class RejoinError(RuntimeError):
 
 
 class TruthLog:
-    """The plant's (stamp ns, actuator torque) of every truth sample, recorded in a thread."""
+    """The plant's (stamp ns, obeying commands) of every truth sample, recorded in a thread."""
 
     def __init__(self, domain_id):
         """Join the domain, subscribe to joint/true_state and spin in a thread."""
@@ -78,25 +80,24 @@ class TruthLog:
         self._thread.start()
 
     def _keep(self, msg):
-        self.samples.append((stamp_to_ns(msg.header.stamp), msg.effort[0]))
+        self.samples.append((stamp_to_ns(msg.header.stamp), msg.header.frame_id != VALVES_CENTRED))
 
     def _spin(self):
         while self._running:
             self.executor.spin_once(timeout_sec=0.05)
 
-    def first_pushing(self, after_ns):
-        """Return the stamp of the first sample after after_ns with torque, or None."""
+    def first_obeying(self, after_ns):
+        """Return the stamp of the first sample after after_ns obeying commands, or None."""
         samples = self.samples
         start = len(samples)
         while start > 0 and samples[start - 1][0] > after_ns:
             start -= 1
-        return next((stamp for stamp, torque in samples[start:] if abs(torque) > SAFE_TORQUE),
-                    None)
+        return next((stamp for stamp, obeying in samples[start:] if obeying), None)
 
-    def idle_since(self, after_ns):
-        """Return True if a sample after after_ns shows no torque, or no sample came for 0.3 s."""
-        recent = [torque for stamp, torque in self.samples[-50:] if stamp > after_ns]
-        if recent and abs(recent[-1]) <= SAFE_TORQUE:
+    def holding_since(self, after_ns):
+        """Return True if the last sample after after_ns holds, or no sample came for 0.3 s."""
+        recent = [obeying for stamp, obeying in self.samples[-50:] if stamp > after_ns]
+        if recent and not recent[-1]:
             return True
         return not recent and time.time_ns() - after_ns > 300_000_000
 
@@ -130,8 +131,8 @@ def measure_rejoin(node, repeats, domain_id, log_dir, profile=None, dead_s=1.0,
     """
     Kill -9 and restart ``node`` ``repeats`` times; return the times of each restart.
 
-    Each entry is {'closed_s': time from the restart to the first plant sample with actuator
-    torque, 'running_s': time from the restart to the node's "running" log line (Python
+    Each entry is {'closed_s': time from the restart to the first plant sample obeying
+    commands, 'running_s': time from the restart to the node's "running" log line (Python
     start-up and set-up; None if not found)} (see the module docstring).  ``profile``: a
     Fast DDS XML profile every process loads, or None for the Fast DDS defaults.  Raises
     RejoinError if the system never closes its loop or a restart does not close it within
@@ -160,7 +161,7 @@ def measure_rejoin(node, repeats, domain_id, log_dir, profile=None, dead_s=1.0,
         for name in SYSTEM_NODES:
             group.start(name, argv[name])
         began = time.time_ns()
-        if not wait_until(lambda: truth.first_pushing(began), 60.0):
+        if not wait_until(lambda: truth.first_obeying(began), 60.0):
             raise RejoinError(f'the loop did not close within 60 s; logs in {log_dir}')
         time.sleep(settle_s)
         label = node
@@ -170,13 +171,13 @@ def measure_rejoin(node, repeats, domain_id, log_dir, profile=None, dead_s=1.0,
             killed = time.time_ns()
             os.killpg(process.pid, signal.SIGKILL)
             process.wait(5.0)
-            if not wait_until(lambda: truth.idle_since(killed), 5.0, 0.005):
-                raise RejoinError(f'the actuators still pushed 5 s after kill -9 {node}')
+            if not wait_until(lambda: truth.holding_since(killed), 5.0, 0.005):
+                raise RejoinError(f'the plant did not hold within 5 s of kill -9 {node}')
             time.sleep(dead_s)
             label = f'{node}.{repeat + 1}'
             restarted = time.time_ns()
             group.start(label, argv[node])
-            back = wait_until(lambda: truth.first_pushing(restarted), timeout, 0.005)
+            back = wait_until(lambda: truth.first_obeying(restarted), timeout, 0.005)
             if not back:
                 raise RejoinError(f'{node} restarted but the loop did not close within '
                                   f'{timeout} s; its log: {log_dir / (label + ".log")}')

@@ -37,7 +37,7 @@ def test_profile_parses_and_only_tunes_discovery():
     assert int(announcements.findtext(f'{NS}count')) == 20
     assert _duration_s(announcements.find(f'{NS}period')) == pytest.approx(0.05)
     # The period must stay well below Fast DDS's default 20 s lease (left as it is).
-    assert _duration_s(discovery.find(f'{NS}leaseAnnouncement')) == pytest.approx(0.5)
+    assert _duration_s(discovery.find(f'{NS}leaseAnnouncement')) == pytest.approx(0.1)
 
 
 def test_scripts_load_the_profile_unless_the_user_set_one():
@@ -69,6 +69,10 @@ def test_a_killed_and_restarted_controller_rejoins(tmp_path):
           f'restart (node running after {times[0]["running_s"]} s)')
     assert len(times) == 1
     assert 0.0 < times[0]['closed_s'] < REJOIN_BOUND_S
+    # The loop cannot close before the restarted node runs (a held plant is not a closed
+    # loop: the measurement waits for a sample that obeys commands again).
+    if times[0]['running_s'] is not None:
+        assert times[0]['closed_s'] >= times[0]['running_s']
 
 
 def test_running_time_is_read_from_the_node_log(tmp_path):
