@@ -127,6 +127,32 @@ def test_report_shows_settling_and_worst_window():
     assert 'worst window hits 85.000 %' in line and 'settled after 1 s' in line
 
 
+def test_targets_are_judged_against_the_ring_of_the_same_run():
+    def config(layout, rate, system, ring):
+        return {'layout': layout, 'rate_hz': rate, 'system': system, 'baseline': ring}
+    loaded = {'configurations': [
+        # composed 1 kHz: 0.05 point below the ring (within 0.1), p99 above the ring's
+        config('composed', 1000.0, {'deadline_hit_rate': 0.9945, 'latency_p99_ms': 0.6},
+               {'deadline_hit_rate': 0.995, 'latency_p99_ms': 0.5}),
+        # separate 500 Hz: CPU 1.2x, misses 1.4 % against 2 x 0.4 + 0.5 = 1.3 %
+        config('separate', 500.0, {'cpu_total_percent': 120.0, 'deadline_hit_rate': 0.986},
+               {'cpu_total_percent': 100.0, 'deadline_hit_rate': 0.996})],
+        'lockstep': {'composed': {'system': 900.0, 'baseline': 1000.0, 'ratio': 0.9},
+                     'separate': {'system': 800.0, 'baseline': 1000.0, 'ratio': 0.8}},
+        'compute': {'sum_us': {'median': 70.0}, 'relay_sum_us': {'median': 36.0}}}
+    verdicts = {row[0]: row[-1] for row in report.evaluate_targets(loaded)}
+    assert verdicts == {
+        'composed 1000 Hz deadline hits': 'met',
+        'composed 1000 Hz latency p99': 'missed',
+        'separate 500 Hz CPU': 'met',
+        'separate 500 Hz deadline misses': 'missed',
+        'separate 1000 Hz CPU': 'n/a',  # not measured in this run
+        'separate 1000 Hz deadline misses': 'n/a',
+        'lockstep composed cycles/s': 'missed',
+        'lockstep separate cycles/s': 'met',
+        'compute fusion + controller + allocator (median)': 'met'}
+
+
 def test_ratio_refuses_missing_zero_and_text():
     assert ratio(3.0, 2.0) == 1.5
     assert ratio(1.0, 0.0) is None

@@ -18,16 +18,12 @@ from dualjoint_ros.tools.benchmark.figures import (
 
 __all__ = ['evaluate_targets', 'render_markdown', 'summary']
 
-# Issue 5 targets, for reference: (layout, rate Hz, figure, '>=' or '<=', bound).
-TARGETS = (
-    ('separate', 1000.0, 'deadline_hit_rate', '>=', 0.995),
-    ('separate', 1000.0, 'latency_p99_ms', '<=', 1.0),
-    ('separate', 500.0, 'deadline_hit_rate', '>=', 0.999),
-    ('composed', 1000.0, 'deadline_hit_rate', '>=', 0.999),
-    ('composed', 1000.0, 'latency_p99_ms', '<=', 0.5),
-)
-P50_RATIO_TARGET = 1.3
-COMPUTE_TARGET_US = 30.0
+# The loop's targets, each against the bare ring measured in the same run (issue 11).
+COMPOSED_HIT_MARGIN = 0.001  # composed 1 kHz: deadline hits >= the ring's - 0.1 point
+SEPARATE_CPU_RATIO = 1.25  # separate 500 Hz and 1 kHz: total CPU <= 1.25x the ring's
+SEPARATE_MISS_FACTOR, SEPARATE_MISS_MARGIN = 2.0, 0.005  # misses <= 2x the ring's + 0.5 point
+LOCKSTEP_RATIOS = {'composed': 1.0, 'separate': 0.8}  # cycles/s >= this x the ring's
+COMPUTE_RELAY_FACTOR = 2.0  # fusion + controller + allocator <= 2x the three relays
 
 
 def _f(value, spec='.3f', suffix=''):
@@ -113,28 +109,60 @@ def _table(header, rows):
     return lines
 
 
+def _met(value, bound, sense):
+    if value is None or bound is None:
+        return 'n/a'
+    return 'met' if (value >= bound if sense == '>=' else value <= bound) else 'missed'
+
+
 def evaluate_targets(report):
-    """Return rows (what, value, target, 'met'/'missed'/'n/a') of the performance targets."""
+    """
+    Return rows (figure, system, ring, target, 'met'/'missed'/'n/a') of the loop's targets.
+
+    Every target is relative to the bare ring of the same run: composed 1 kHz deadline hits
+    and p99 latency, separate 500 Hz and 1 kHz total CPU and deadline misses, lockstep cycle
+    rates, and the handlers' compute against the relays'.
+    """
     rows = []
     configs = {(c['layout'], c['rate_hz']): c for c in report['configurations']}
-    for layout, rate, figure, sense, bound in TARGETS:
-        config = configs.get((layout, rate))
-        value = None if config is None else (config.get('system') or {}).get(figure)
-        met = 'n/a' if value is None else (
-            'met' if (value >= bound if sense == '>=' else value <= bound) else 'missed')
-        shown = _percent(value) if figure == 'deadline_hit_rate' else _f(value, '.3f', ' ms')
-        bound_text = f'{100 * bound:g} %' if figure == 'deadline_hit_rate' else f'{bound:g} ms'
-        rows.append((f'{layout} {rate:g} Hz {figure}', shown, f'{sense} {bound_text}', met))
-    for config in report['configurations']:
-        value = (config.get('ratio') or {}).get('latency_p50_ms')
-        met = 'n/a' if value is None else ('met' if value <= P50_RATIO_TARGET else 'missed')
-        rows.append((f'{config["layout"]} {config["rate_hz"]:g} Hz latency p50 system/ring',
-                     _f(value, '.2f', 'x'), f'<= {P50_RATIO_TARGET:g}x', met))
+
+    def figures(layout, rate):
+        config = configs.get((layout, rate)) or {}
+        return config.get('system') or {}, config.get('baseline') or {}
+
+    system, ring = figures('composed', 1000.0)
+    hits, ring_hits = system.get('deadline_hit_rate'), ring.get('deadline_hit_rate')
+    rows.append(('composed 1000 Hz deadline hits', _percent(hits), _percent(ring_hits),
+                 '>= ring - 0.1 point', _met(hits, None if ring_hits is None
+                                              else ring_hits - COMPOSED_HIT_MARGIN, '>=')))
+    p99, ring_p99 = system.get('latency_p99_ms'), ring.get('latency_p99_ms')
+    rows.append(('composed 1000 Hz latency p99', _f(p99, '.3f', ' ms'),
+                 _f(ring_p99, '.3f', ' ms'), '<= ring', _met(p99, ring_p99, '<=')))
+    for rate in (500.0, 1000.0):
+        system, ring = figures('separate', rate)
+        cpu, ring_cpu = system.get('cpu_total_percent'), ring.get('cpu_total_percent')
+        rows.append((f'separate {rate:g} Hz CPU', _f(cpu, '.1f', ' %'),
+                     _f(ring_cpu, '.1f', ' %'), f'<= {SEPARATE_CPU_RATIO:g}x ring',
+                     _met(cpu, None if ring_cpu is None else SEPARATE_CPU_RATIO * ring_cpu,
+                          '<=')))
+        hits, ring_hits = system.get('deadline_hit_rate'), ring.get('deadline_hit_rate')
+        misses = None if hits is None else 1.0 - hits
+        bound = None if ring_hits is None else \
+            SEPARATE_MISS_FACTOR * (1.0 - ring_hits) + SEPARATE_MISS_MARGIN
+        rows.append((f'separate {rate:g} Hz deadline misses', _percent(misses),
+                     _percent(None if ring_hits is None else 1.0 - ring_hits),
+                     '<= 2x ring + 0.5 point', _met(misses, bound, '<=')))
+    for layout, factor in LOCKSTEP_RATIOS.items():
+        entry = (report.get('lockstep') or {}).get(layout) or {}
+        rows.append((f'lockstep {layout} cycles/s', _f(entry.get('system'), '.0f'),
+                     _f(entry.get('baseline'), '.0f'), f'>= {factor:g}x ring',
+                     _met(entry.get('ratio'), factor, '>=')))
     compute = report.get('compute') or {}
     value = (compute.get('sum_us') or {}).get('median')
-    met = 'n/a' if value is None else ('met' if value <= COMPUTE_TARGET_US else 'missed')
+    relays = (compute.get('relay_sum_us') or {}).get('median')
     rows.append(('compute fusion + controller + allocator (median)', _f(value, '.1f', ' us'),
-                 f'<= {COMPUTE_TARGET_US:g} us', met))
+                 f'relays {_f(relays, ".1f", " us")}', f'<= {COMPUTE_RELAY_FACTOR:g}x relays',
+                 _met(value, None if relays is None else COMPUTE_RELAY_FACTOR * relays, '<=')))
     return rows
 
 
@@ -236,8 +264,8 @@ def render_markdown(report):
         rows.append([layout, _f(entry.get('system'), '.0f'), _f(entry.get('baseline'), '.0f'),
                      _f(entry.get('ratio'), '.3f', 'x')])
     lines += _table(['layout', 'system', 'baseline', 'ratio'], rows)
-    lines += ['', '## Targets (for reference)', '']
-    lines += _table(['figure', 'value', 'target', ''], evaluate_targets(report))
+    lines += ['', '## Targets (each against the ring of this run)', '']
+    lines += _table(['figure', 'system', 'ring', 'target', ''], evaluate_targets(report))
     return '\n'.join(lines) + '\n'
 
 
