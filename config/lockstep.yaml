@@ -10,8 +10,13 @@ hydraulic_plant:
     use_sim_time: false
     lockstep: true
 
-# One reference point per plant sample: the controller waits for the point of each sample's
-# stamp, so the run repeats sample for sample.
+# An exact reference point for every plant sample: every 20 ms of simulated time the
+# generator sends the point now and a 20 ms preview on the plant's 2 ms grid (a tenth of the
+# messages of one point per sample).  The controller waits for the point of each sample's
+# stamp, so the run repeats sample for sample.  A lockstep plant at another rate needs
+# preview_step = its period.
 reference_generator:
   ros__parameters:
-    rate_hz: 500.0
+    rate_hz: 50.0
+    preview_horizon: 0.02
+    preview_step: 0.002

@@ -5,8 +5,9 @@ Publishes at ``rate_hz`` a JointTrajectory whose first point (position, velocity
 is the reference now, optionally followed by a preview of ``preview_horizon`` s on a grid of
 ``preview_step`` s aligned to multiples of the step in absolute time (off by default: rclpy
 takes about 50 us to deserialize each point).  The controller evaluates the reference at each
-sample's stamp (exactly at a point, extrapolated between points).  In lockstep the generator
-publishes at the plant's rate (config/lockstep.yaml), so every sample has its exact point.
+sample's stamp (exactly at a point, extrapolated between points).  In lockstep
+(config/lockstep.yaml) the generator sends every 20 ms a 20 ms preview on the plant's 2 ms
+grid, so every sample has its exact point.
 Profile time is measured from the node's start (sim time under use_sim_time, so a lockstep
 run's reference is a function of sim time).
 A live change of any profile parameter restarts the profile at that moment, so
