@@ -249,7 +249,7 @@ class ValveChamberForceLoop:
         displacement_flow = area * piston_velocity
         supply, max_flow, leakage = self.supply_pressure, self.max_flow, self.leakage
         capacitance, tau_v = self._capacitance_gain, self.spool_time_constant
-        gain, limit = self.force_gain, self._pressure_limit
+        gain, pressure_limit = self.force_gain, self._pressure_limit
         feedforward = self._flow_feedforward * displacement_flow
         sqrt = math.sqrt
         spool, pressure = self._spool, self._pressure
@@ -278,10 +278,10 @@ class ValveChamberForceLoop:
                 pressure = start_pressure + h * pressure_rate
             spool = start_spool + half_h * spool_sum
             pressure = start_pressure + half_h * pressure_sum
-            if pressure > limit:
-                pressure = limit
-            elif pressure < -limit:
-                pressure = -limit
+            if pressure > pressure_limit:
+                pressure = pressure_limit
+            elif pressure < -pressure_limit:
+                pressure = -pressure_limit
         self._spool = spool
         self._pressure = pressure
         return area * pressure
