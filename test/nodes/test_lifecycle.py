@@ -237,11 +237,18 @@ def test_every_node_goes_through_its_lifecycle_services(processes, probe):
     count = len(efforts)
     started_ns = time.time_ns()
     assert client.change_state('/joint_controller', 'deactivate')
-    assert wait_until(lambda: any(is_safe_output(m) for m in efforts[count:]), 1.0)
-    safe_at = next(stamp_to_ns(m.header.stamp) for m in efforts[count:] if is_safe_output(m))
+
+    def deactivation_safe_output():
+        # The first safe output stamped after the request: a loop stalled on a loaded machine
+        # may have sent a watchdog's safe output before it, then answered samples again.
+        return next((stamp for stamp in (stamp_to_ns(m.header.stamp) for m in efforts[count:]
+                                         if is_safe_output(m)) if stamp >= started_ns), None)
+    assert wait_until(lambda: deactivation_safe_output() is not None, 1.0)
+    safe_at = deactivation_safe_output()
     time.sleep(0.3)
-    assert not any(not is_safe_output(m) and stamp_to_ns(m.header.stamp) > safe_at
-                   for m in efforts[count:])
+    late = [stamp_to_ns(m.header.stamp) - safe_at for m in efforts[count:]
+            if not is_safe_output(m) and stamp_to_ns(m.header.stamp) > safe_at]
+    assert late == [], f'{len(late)} ordinary efforts stamped after the safe output, by {late} ns'
     print(f'controller deactivation to safe output: {(safe_at - started_ns) * 1e-6:.1f} ms')
     # the allocator follows the controller's safe output at once: zero forces
     assert wait_until(lambda: forces and is_safe_output(forces[-1])
