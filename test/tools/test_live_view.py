@@ -307,12 +307,14 @@ def test_forwarded_bytes_decode_to_what_the_nodes_published(loop, client):
     sub, _ = c.subscribe('/actuators/force_command')
     assert wait(lambda: len(c.messages[sub]) > 500, 10), len(c.messages[sub])
     published = {stamp_to_ns(m.header.stamp): m for m in list(seen)}
-    # Compared from the probe's first sample on: the probe may discover the allocator later
-    # than live_view does (seen: 62 of 567 forwarded before the probe's first, loaded CI).
-    first = min(published)
-    received = [m for m in (deserialize_message(payload, JointState)
-                            for _, payload in c.messages[sub])
-                if stamp_to_ns(m.header.stamp) >= first]
+    forwarded = list(c.messages[sub])
+    # Compared within the probe's record only: the probe may discover the allocator later than
+    # live_view does (seen: 62 of 567 forwarded before the probe's first, loaded CI), and
+    # live_view goes on forwarding after the probe's record was taken (seen: 238 of 739 forwarded
+    # after the probe's last, loaded CI).
+    first, last = min(published), max(published)
+    received = [m for m in (deserialize_message(payload, JointState) for _, payload in forwarded)
+                if first <= stamp_to_ns(m.header.stamp) <= last]
     matched = [m for m in received if stamp_to_ns(m.header.stamp) in published]
     # The probe, not live_view, loses samples on a loaded machine (the allocator's writer keeps
     # one: seen 501 of 577 matched in CI): a forwarded sample that falls in a gap of the
@@ -329,7 +331,7 @@ def test_forwarded_bytes_decode_to_what_the_nodes_published(loop, client):
         (len(matched), len(judged), len(received))
     for msg in matched:
         assert msg == published[stamp_to_ns(msg.header.stamp)]
-    stamps = [log_time for log_time, _ in c.messages[sub]]
+    stamps = [log_time for log_time, _ in forwarded]
     assert all(b >= a for a, b in zip(stamps, stamps[1:]))
     assert abs(stamps[-1] - time.time_ns()) < 5 * 10**9
 
