@@ -26,12 +26,12 @@ from msg_adapters.joint_state import (
     SAFE_OUTPUT,
     VALVES_CENTRED,
 )
-from msg_adapters.time import stamp_from_ns, stamp_to_ns
+from msg_adapters.time import clock_to_msg, stamp_from_ns, stamp_to_ns
 from msg_adapters.trajectory import reference_from_msg, reference_to_msg
 
 __all__ = [
     'ACTUATOR_NAMES', 'JOINT_NAME', 'MessageError', 'SAFE_OUTPUT', 'VALVES_CENTRED',
-    'actuator_reading_from_msg', 'actuator_reading_to_msg', 'diagnostic_array',
+    'actuator_reading_from_msg', 'actuator_reading_to_msg', 'clock_to_msg', 'diagnostic_array',
     'diagnostic_status', 'effort_from_msg', 'effort_to_msg', 'force_command_from_msg',
     'force_command_to_msg', 'is_safe_output', 'is_valves_centred', 'joint_reading_from_msg',
     'joint_reading_to_msg', 'node_statuses', 'reference_from_msg', 'reference_to_msg',

@@ -1,5 +1,5 @@
 """
-builtin_interfaces/Time <-> integer nanoseconds.
+builtin_interfaces/Time (and rosgraph_msgs/Clock) <-> integer nanoseconds.
 
 Time holds int32 seconds and nanoseconds in [0, 1e9): the representable stamps run from 0 to
 2038-01-19T03:14:07.999999999 (a year-2100 stamp cannot be sent).  A stamp read with nanosec
@@ -8,6 +8,7 @@ seconds of the answer a node stamps with it.
 """
 
 from builtin_interfaces.msg import Time
+from rosgraph_msgs.msg import Clock
 
 from msg_adapters.errors import MessageError
 
@@ -49,3 +50,12 @@ def stamp_from_ns(ns):
     """Return a Time stamp for integer nanoseconds in [0, MAX_STAMP_NS] (else MessageError)."""
     sec, nanosec = split_stamp(ns, positive=False)
     return Time(sec=sec, nanosec=nanosec)
+
+
+def clock_to_msg(stamp_ns, msg=None):
+    """Return a /clock message (rosgraph_msgs/Clock) at stamp_ns; msg is refilled if given."""
+    sec, nanosec = split_stamp(stamp_ns)
+    if msg is None:
+        msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = sec, nanosec
+    return msg

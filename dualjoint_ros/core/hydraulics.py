@@ -82,7 +82,45 @@ def _check_step_inputs(force_command, piston_velocity, dt):
     return force_command, piston_velocity, dt
 
 
-class ValveChamberForceLoop:
+class _ForceLoop:
+    """
+    The checked calls shared by both force loops; each loop supplies ``advance`` and ``force``.
+
+    ``step`` is force control, ``hold`` is the valves centred (each loop's docstring says what
+    that means for its model); both validate their inputs, then call ``advance``.
+    """
+
+    def step(self, force_command, piston_velocity, dt):
+        """
+        Advance by dt s with the command (N) and piston velocity x_p' (m/s) held constant.
+
+        Returns the force (N) at the end of the step; dt = 0 returns the current force.
+        """
+        force_command, piston_velocity, dt = _check_step_inputs(
+            force_command, piston_velocity, dt)
+        if dt == 0.0:
+            self._leave_hold()
+            return self.force
+        return self.advance(force_command, piston_velocity, dt, False)
+
+    def hold(self, piston_velocity, dt):
+        """
+        Advance by dt s with the valves centred and the piston velocity x_p' (m/s) held.
+
+        Returns the force (N) at the end of the hold; dt = 0 returns the current force.
+        """
+        _, piston_velocity, dt = _check_step_inputs(0.0, piston_velocity, dt)
+        if dt == 0.0:
+            self.valves_centred = True
+            return self.force
+        return self.advance(0.0, piston_velocity, dt, True)
+
+    def _leave_hold(self):
+        """Return to force control; a loop whose state must carry over the hold overrides it."""
+        self.valves_centred = False
+
+
+class ValveChamberForceLoop(_ForceLoop):
     """
     Merritt-type force loop of one actuator (physical model, **[estimate]**).
 
@@ -202,32 +240,6 @@ class ValveChamberForceLoop:
         self._pressure = 0.0
         self.valves_centred = False
 
-    def step(self, force_command, piston_velocity, dt):
-        """
-        Advance by dt s with the command (N) and piston velocity x_p' (m/s) held constant.
-
-        Returns the force (N) at the end of the step; dt = 0 returns the current force.
-        """
-        force_command, piston_velocity, dt = _check_step_inputs(
-            force_command, piston_velocity, dt)
-        if dt == 0.0:
-            self.valves_centred = False
-            return self.force
-        return self.advance(force_command, piston_velocity, dt, False)
-
-    def hold(self, piston_velocity, dt):
-        """
-        Advance by dt s with the valves centred and the piston velocity x_p' (m/s) held.
-
-        The spool goes to null (no flow): the force is the oil column's answer to the piston's
-        motion, F' = -k x_p' - F / tau_L (module docstring).  Returns the force (N).
-        """
-        _, piston_velocity, dt = _check_step_inputs(0.0, piston_velocity, dt)
-        if dt == 0.0:
-            self.valves_centred = True
-            return self.force
-        return self.advance(0.0, piston_velocity, dt, True)
-
     def advance(self, force_command, piston_velocity, dt, centred):
         """
         ``step`` (or ``hold`` if centred) without the input checks; return the force (N).
@@ -287,7 +299,7 @@ class ValveChamberForceLoop:
         return area * pressure
 
 
-class RateLimitedForceLoop:
+class RateLimitedForceLoop(_ForceLoop):
     """
     Cheaper force loop **[estimate]**: 100 Hz first-order lag, rate limit R, then a clamp.
 
@@ -340,31 +352,6 @@ class RateLimitedForceLoop:
         self._force = 0.0
         self.valves_centred = False
 
-    def step(self, force_command, piston_velocity, dt):
-        """
-        Advance by dt s with the command (N) held; the piston velocity (m/s) is ignored.
-
-        Returns the force (N) at the end of the step; dt = 0 returns the current force.
-        """
-        force_command, piston_velocity, dt = _check_step_inputs(
-            force_command, piston_velocity, dt)
-        if dt == 0.0:
-            self._end_hold()
-            return self._force
-        return self.advance(force_command, piston_velocity, dt, False)
-
-    def hold(self, piston_velocity, dt):
-        """
-        Advance by dt s with the valves centred and the piston velocity x_p' (m/s) held.
-
-        F' = -k x_p' - k c_r F (class docstring), exact over the call.  Returns the force (N).
-        """
-        _, piston_velocity, dt = _check_step_inputs(0.0, piston_velocity, dt)
-        if dt == 0.0:
-            self.valves_centred = True
-            return self._force
-        return self.advance(0.0, piston_velocity, dt, True)
-
     def advance(self, force_command, piston_velocity, dt, centred):
         """
         ``step`` (or ``hold`` if centred) without the input checks; return the force (N).
@@ -387,7 +374,7 @@ class RateLimitedForceLoop:
             self._force = force
             self._lagged = force
             return force
-        self._end_hold()
+        self._leave_hold()
         command = limit if force_command > limit else max(force_command, -limit)
         count = max(int(math.ceil(dt / self.max_substep - 1e-9)), 1)
         h = dt / count
@@ -412,7 +399,7 @@ class RateLimitedForceLoop:
         self._lagged, self._force = lagged, force
         return force
 
-    def _end_hold(self):
+    def _leave_hold(self):
         """Leave a hold: force control resumes from the held force (the lag starts there)."""
         if self.valves_centred:
             self.valves_centred = False

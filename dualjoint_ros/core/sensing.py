@@ -21,7 +21,7 @@ back to the healthy sensor alone, resolving its sign from the angle before.
 from dataclasses import dataclass
 import math
 
-from dualjoint_ros.core.errors import ConfigurationError
+from dualjoint_ros.core.errors import ConfigurationError, InputError
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.validation import at_least, integer_at_least, positive_number
 
@@ -32,6 +32,7 @@ __all__ = [
     'FusionResult',
     'LENGTH_TOLERANCE',
     'SensingError',
+    'SensingInputError',
     'SensorFaultMonitor',
     'VELOCITY_METHODS',
     'fused_velocity',
@@ -62,6 +63,10 @@ _INC_SMOOTHING = 0.2
 
 class SensingError(ConfigurationError):
     """A sensing parameter or non-length input is invalid."""
+
+
+class SensingInputError(SensingError, InputError):
+    """A sample's length rates give no finite joint velocity: bad input, dropped by a node."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,8 +126,8 @@ def velocity_from_length_rates(j_1, j_2, rho_1_dot, rho_2_dot):
         raise SensingError(f'|J|^2 = j_1^2 + j_2^2 must be > 0, got j_1={j_1!r}, j_2={j_2!r}')
     value = (j_1 * rho_1_dot + j_2 * rho_2_dot) / norm2
     if not math.isfinite(value):
-        raise SensingError('velocity_from_length_rates needs finite inputs, got '
-                           f'j=({j_1!r}, {j_2!r}), rho_dot=({rho_1_dot!r}, {rho_2_dot!r})')
+        raise SensingInputError('velocity_from_length_rates needs finite inputs, got '
+                                f'j=({j_1!r}, {j_2!r}), rho_dot=({rho_1_dot!r}, {rho_2_dot!r})')
     return value
 
 
@@ -527,7 +532,12 @@ def fused_velocity(result, j_1, j_2, rho_1_dot, rho_2_dot, difference,
     if result.healthy_1 and result.healthy_2:
         return velocity_from_length_rates(j_1, j_2, rho_1_dot, rho_2_dot)
     if result.healthy_1 and abs(j_1) > MIN_MOMENT_ARM:
-        return rho_1_dot / j_1
-    if result.healthy_2 and abs(j_2) > MIN_MOMENT_ARM:
-        return rho_2_dot / j_2
-    return difference
+        value = rho_1_dot / j_1
+    elif result.healthy_2 and abs(j_2) > MIN_MOMENT_ARM:
+        value = rho_2_dot / j_2
+    else:
+        return difference
+    if not math.isfinite(value):
+        raise SensingInputError(f'the length rates ({rho_1_dot!r}, {rho_2_dot!r}) m/s give '
+                                'no finite joint velocity')
+    return value

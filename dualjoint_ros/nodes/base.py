@@ -64,13 +64,13 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
 
         intra_process: the process's IntraProcess delivery (the composed runner), or None.
         """
+        self._start_accounting(intra_process)  # before Node's: its TimeSource subscribes
         super().__init__(node_name or self.NODE_NAME, **kwargs)
         self.sim_time = self.get_parameter('use_sim_time').value
         self.configured = self.active = False
         self.refusal = ''  # why the last configure was refused
         self._configured_entities = []
         self._loop_timers = []
-        self._start_accounting(intra_process)
         self._declare_parameters(extra=(AUTOSTART,))
         self.params = self.read_parameters(check=False)  # checked by on_configure
         self._start_diagnostics()
@@ -228,7 +228,6 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
             elif entity in self.timers:
                 self.destroy_timer(entity)
             elif entity in self.subscriptions:
-                self.unsubscribe_local(entity)
                 self.destroy_subscription(entity)
             elif entity in self.services:
                 self.destroy_service(entity)

@@ -59,20 +59,33 @@ class GuardedIO:
                 self.drop(topic if subscription is None else subscription.topic_name, error)
             except Exception as error:  # noqa: BLE001 - a defect, reported as such
                 self.defect(topic if subscription is None else subscription.topic_name, error)
+        subscription = self.create_subscription(msg_type, topic, guarded, qos)
+        return subscription
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        """
+        Node.create_subscription; with intra-process delivery, also the process's own messages.
+
+        Every subscription of the node goes through here: its guarded inputs (``subscribe``),
+        the reference generator's /clock, and the /clock subscription of rclpy's TimeSource
+        under use_sim_time.  In the composed runner callback then also takes what the
+        process's own publishers send on the topic, without DDS (intra_process).
+        """
         if self._intra_process is None:
-            subscription = self.create_subscription(msg_type, topic, guarded, qos)
-            return subscription
+            return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
         resolved = self.resolve_topic_name(topic)
-        local, from_dds = self._intra_process.subscribe(resolved, guarded)
-        subscription = self.create_subscription(msg_type, topic, from_dds, qos)
+        local, from_dds = self._intra_process.subscribe(resolved, callback)
+        subscription = super().create_subscription(msg_type, topic, from_dds, qos_profile,
+                                                   **kwargs)
         self._local[subscription] = (resolved, local)
         return subscription
 
-    def unsubscribe_local(self, subscription):
-        """Stop the intra-process delivery to subscription (before it is destroyed)."""
+    def destroy_subscription(self, subscription):
+        """Node.destroy_subscription, ending its intra-process delivery first."""
         registration = self._local.pop(subscription, None)
         if registration is not None:
             self._intra_process.unsubscribe(*registration)
+        return super().destroy_subscription(subscription)
 
     def subscribe_one_source(self, topic, handler):
         """

@@ -1,29 +1,42 @@
 """
 Intra-process delivery between the nodes of one process (the composed runner), without DDS.
 
-The counterpart of rclcpp's intra-process communication.  A message a node publishes on a topic
-that nodes of the same process subscribe to is handed to their subscription callbacks by the
-process's spin loop (``drain``, after the callback that published it has returned: never
-nested inside a publish), in the order of publication, the latest message winning per
-subscription (depth 1, as LOOP_QOS).  The object is handed over as it is, not copied:
-handlers read a message during their call and keep none of it.
+The counterpart of rclcpp's intra-process communication.  A message a node publishes on a
+topic that nodes of the same process subscribe to is handed to their subscription callbacks by
+the process's spin loop (``drain``, after the callback that published it has returned: never
+nested inside a publish; taking turns with the executor), in the order of publication, the
+latest message winning per subscription (depth 1, as LOOP_QOS).  The object is handed over as
+it is, not copied: handlers read a message during their call and keep none of it.
 
 DDS still carries every topic to subscribers in other processes: a publisher serialises and
 sends over DDS only while it is matched with more subscriptions than the process has on its
 topic (a ``ros2 topic echo``, the recorder, a node started separately); every loop topic is
 volatile, so a subscriber that joins later misses nothing it would have had.  What DDS then
 also delivers to the process's own subscriptions (its own message, back) is recognised by its
-header stamp and dropped; messages from publishers in other processes pass as before.  The ROS
-graph is the same as without it: every node, publisher and subscription exists in DDS.
+stamp (``header.stamp``, or a /clock message's ``clock``) and dropped; messages from publishers
+in other processes pass as before.  The ROS graph is the same as without it: every node,
+publisher and subscription exists in DDS.
+
+Every subscription of a node of the process takes part (DualJointNode.create_subscription),
+including the /clock subscription rclpy's TimeSource makes under use_sim_time: a lockstep plant
+in the process sets its neighbours' clocks without DDS.
 """
 
 from collections import deque
+from time import monotonic_ns
 
-from msg_adapters import stamp_to_ns
+from rosgraph_msgs.msg import Clock
 
 __all__ = ['IntraProcess']
 
+DRAIN_BUDGET_NS = 5_000_000  # the longest one drain dispatches before the executor's turn
 ECHO_MEMORY = 256  # stamps sent over DDS remembered per topic (0.25 s at 1 kHz) to drop echoes
+
+
+def _stamp_key(msg):
+    """Return the stamp that tells the process's own messages apart (ns, unvalidated)."""
+    stamp = msg.clock if type(msg) is Clock else msg.header.stamp
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 class _LocalSubscription:
@@ -68,7 +81,7 @@ class IntraProcess:
         echoes = self._echoes.setdefault(topic, deque(maxlen=ECHO_MEMORY))
 
         def from_dds(msg):
-            if echoes and stamp_to_ns(msg.header.stamp) in echoes:
+            if echoes and _stamp_key(msg) in echoes:
                 return  # our own message, delivered already
             callback(msg)
         return local, from_dds
@@ -95,19 +108,30 @@ class IntraProcess:
         counts.local += len(subscriptions)
         if publisher.get_subscription_count() > len(subscriptions):
             if subscriptions:
-                self._echoes[topic].append(stamp_to_ns(msg.header.stamp))
+                self._echoes[topic].append(_stamp_key(msg))
             publisher.publish(msg)
             counts.dds += 1
 
     def drain(self):
-        """Dispatch every queued message, in order, including those published meanwhile."""
+        """
+        Dispatch the queued messages in order, including those published meanwhile.
+
+        Stops when the queue is empty or after DRAIN_BUDGET_NS, so that a loop closed inside
+        the process (a composed lockstep run: every hop, /clock included, is local) still
+        leaves the executor its turn: timers, services, DDS, a stop request.  Returns True if
+        messages are left for the next drain.
+        """
         queue = self._queue
+        deadline = monotonic_ns() + DRAIN_BUDGET_NS
         while queue:
             local = queue.popleft()
             local.queued = False
             msg, local.pending = local.pending, None
             if local.callback is not None:
                 local.callback(msg)
+            if monotonic_ns() > deadline:
+                break
+        return bool(queue)
 
     def take_counts(self, topics):
         """Return {topic: (local deliveries, sent over DDS)} since the last take; reset them."""

@@ -20,7 +20,7 @@ from rosgraph_msgs.msg import Clock
 
 from dualjoint_ros.nodes.guarded_io import LOG_THROTTLE
 from dualjoint_ros.nodes.qos import CLOCK_QOS
-from msg_adapters import stamp_from_ns
+from msg_adapters import clock_to_msg
 
 __all__ = ['LockstepStepping', 'RealTimeStepping']
 
@@ -140,7 +140,7 @@ class LockstepStepping:
 
     def before_sample(self, stamp_ns):
         """Publish /clock at the sample's stamp, before the sample itself."""
-        self.clock_publisher.publish(Clock(clock=stamp_from_ns(stamp_ns)))
+        self.node.publish(self.clock_publisher, clock_to_msg, stamp_ns)
 
     def report(self, values):
         """Add the lockstep timeouts to /diagnostics."""

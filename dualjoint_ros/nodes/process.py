@@ -39,18 +39,23 @@ def spin(nodes, stop, intra_process=None):
     Spin nodes on one EventsExecutor until stop is requested; always clean up.
 
     With intra_process, what the callback of each turn published to the process's own nodes
-    is dispatched right after it (spin_once runs one callback).
+    is dispatched right after it (spin_once runs one callback).  A drain that stops on its
+    budget with messages left (a loop closed inside the process) is followed by a whole turn
+    of the executor (``_executor_turn``), then the next drain.
     """
     executor = EventsExecutor()
     for node in nodes:
         executor.add_node(node)
-    drain = intra_process.drain if intra_process is not None else (lambda: None)
+    drain = intra_process.drain if intra_process is not None else (lambda: False)
     try:
-        drain()  # what the nodes published while they started
+        left = drain()  # what the nodes published while they started
         # spin_once in a loop: EventsExecutor.spin() was seen not to return after shutdown.
         while not stop.requested and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-            drain()
+            if left:
+                _executor_turn(executor)
+            else:
+                executor.spin_once(timeout_sec=0.1)
+            left = drain()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -59,6 +64,21 @@ def spin(nodes, stop, intra_process=None):
             _shut_down(node)
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _executor_turn(executor):
+    """
+    Run every event the executor has queued so far, without waiting for new ones.
+
+    spin_once runs one event.  Under simulated time each clock step queues one event per clock
+    with timers (the EventsExecutor re-evaluates them), so one spin_once between drains falls
+    behind: the queue grows and the steady timers (diagnostics) never come.  A task queued
+    last marks where the turn ends.
+    """
+    done = []
+    executor.create_task(done.append, True)
+    while not done:
+        executor.spin_once(timeout_sec=0.0)
 
 
 def _shut_down(node):

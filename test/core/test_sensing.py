@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from dualjoint_ros.core import sensing
+from dualjoint_ros.core.errors import InputError
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.sensing import (
     FilteredDifference,
@@ -199,6 +200,15 @@ def test_length_rates_errors():
         velocity_from_length_rates(0.0, 0.0, 0.1, 0.1)
     with pytest.raises(SensingError, match='finite inputs'):
         velocity_from_length_rates(0.03, -0.04, math.nan, 0.1)
+
+
+def test_rates_too_large_for_a_finite_velocity_are_bad_input_not_a_defect():
+    huge = 1.7976931348623157e308  # finite, as a malformed message may carry
+    with pytest.raises(InputError, match='finite inputs'):
+        velocity_from_length_rates(0.0, -0.049, 0.0, huge)
+    one_healthy = FusionResult(0.8, 0.0, True, False, 'none', 'WARN', '')
+    with pytest.raises(InputError, match='no finite joint velocity'):
+        fused_velocity(one_healthy, 1e-2, -0.05, huge, 0.0, 0.0)
 
 
 def test_filtered_difference_matches_the_first_order_closed_form():

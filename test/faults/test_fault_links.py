@@ -283,6 +283,41 @@ def lockstep_runs(effort):
     return runs
 
 
+def first_divergence(lockstep, until_ns):
+    """
+    Return where the two plant runs first part, per recorded topic: what tells a failure apart.
+
+    For the fusion's output (joint), the controller's answer (effort) and the allocator's forces
+    (force): the first stamp at which the runs differ; the controller's safe outputs (a
+    watchdog that judged joint/state stale resets the control stage).  For the reference: the
+    preview start stamps of each run (they go back at the restart), up to until_ns.
+    """
+    parts = []
+    for name in ('joint', 'effort', 'force'):
+        runs = lockstep_runs(lockstep[name])
+        if len(runs) < 2:
+            parts.append(f'{name}: {len(runs)} run(s)')
+            continue
+        first, second = runs[:2]
+        differ = next((s for s in sorted(set(first) & set(second)) if s <= until_ns and (
+            first[s].position, first[s].velocity, first[s].effort)
+            != (second[s].position, second[s].velocity, second[s].effort)), None)
+        parts.append(f'{name}: first at {differ}')
+    safe = [stamp(msg) for msg in lockstep['effort'] if msg.frame_id == 'safe_output']
+    parts.append(f'safe outputs of the controller at {safe[:8]}')
+    starts, last = [[]], -1
+    for msg in list(lockstep['reference']):
+        if stamp(msg) < last:
+            starts.append([])
+        starts[-1].append(last := stamp(msg))
+    for index, run in enumerate(starts[:2]):
+        kept = [s for s in run if s <= until_ns]
+        odd = [s for s in kept if (s - 2_000_000) % 20_000_000]
+        parts.append(f'reference run {index + 1}: {len(kept)} previews, off the 20 ms '
+                     f'cadence: {odd[:5]}')
+    return '; '.join(parts)
+
+
 def sine_rms(answers, start_ns, end_ns):
     """Return the RMS tracking error of the lockstep sine (a function of sim time) (rad)."""
     errors = [SINE['offset'] + SINE['amplitude'] * math.sin(
@@ -361,5 +396,7 @@ def test_lockstep_plant_restart_sends_the_clock_back_and_the_loop_resumes(lockst
     # can only have been torque (N m): an angle 0.1 rad off would have moved the PID's torque
     # by hundreds of N m.  The bounds are far below what a restart that kept state from the
     # old run, or a wound-up integral, gives.
-    assert angle_off < 5e-3, f'the two runs differ by up to {1e3 * angle_off:.3f} mrad'
-    assert torque_off < 0.5, f'the two runs differ by up to {torque_off:.3f} N m'
+    assert angle_off < 5e-3, f'the two runs differ by up to {1e3 * angle_off:.3f} mrad ' \
+        f'({first_divergence(lockstep, until)})'
+    assert torque_off < 0.5, f'the two runs differ by up to {torque_off:.3f} N m ' \
+        f'({first_divergence(lockstep, until)})'

@@ -13,7 +13,7 @@ import re
 import pytest
 from ros_helpers import executable, wait_until
 from sensor_msgs.msg import JointState
-from test_system import all_ok, CONFIG, diagnostics_of, RECORD_QOS
+from test_system import all_ok, CONFIG, diagnostics_of, RECORD_QOS, ROOT
 
 from msg_adapters import stamp_to_ns
 
@@ -94,4 +94,27 @@ def test_a_node_started_as_its_own_process_joins_the_composed_loop(processes, pr
     local, dds = transport(diagnostics, '/sensor_fusion', '/joint/state')
     assert local > 100 and dds == 0, (local, dds)  # the controller, inside, without DDS
     controller = diagnostics['/joint_controller'][2]
+    assert abs(float(controller['tracking_error_rad'])) < 5e-3, controller
+
+
+def test_a_composed_lockstep_plant_sets_its_neighbours_clocks_without_dds(processes, probe):
+    """
+    /clock goes to the TimeSources of the process's nodes by intra-process delivery.
+
+    Four nodes run on simulated time (rclpy's TimeSource subscribes each to /clock) and the
+    reference generator also takes /clock itself: five deliveries per clock message, against
+    the plant's two per sample on actuators/state (fusion, allocator); with nobody outside
+    subscribed to /clock, none goes over DDS.
+    """
+    processes.start('system', '--params-file', CONFIG,
+                    '--params-file', str(ROOT / 'config' / 'lockstep.yaml'))
+    diagnostics = diagnostics_of(probe)
+    assert wait_until(lambda: all_ok(diagnostics), 60), diagnostics
+    values = next_report(diagnostics, '/hydraulic_plant')
+    clock_local, clock_dds = TRANSPORT.fullmatch(values['transport /clock']).groups()
+    state_local, _ = TRANSPORT.fullmatch(values['transport /actuators/state']).groups()
+    assert int(clock_dds) == 0, values['transport /clock']
+    assert int(state_local) > 100, values['transport /actuators/state']
+    assert 2 * int(clock_local) == 5 * int(state_local), values
+    controller = next_report(diagnostics, '/joint_controller')
     assert abs(float(controller['tracking_error_rad'])) < 5e-3, controller

@@ -116,3 +116,33 @@ def test_an_unsubscribed_callback_gets_nothing_more_even_if_queued():
     delivery.drain()
     assert log == []
     assert publisher.sent == [2]  # matched 1, no local subscription left: that one is outside
+
+
+def test_clock_messages_are_told_apart_by_their_clock():
+    from rosgraph_msgs.msg import Clock
+
+    from msg_adapters import clock_to_msg
+
+    delivery, log = IntraProcess(), []
+    _, from_dds = delivery.subscribe(
+        '/clock', lambda msg: log.append(msg.clock.sec * 10**9 + msg.clock.nanosec))
+    publisher = StandInPublisher('/clock', 2)
+    publisher.publish = lambda msg: publisher.sent.append(stamp_to_ns(msg.clock))
+    delivery.publish(publisher, clock_to_msg(7))
+    delivery.drain()
+    from_dds(clock_to_msg(7))  # our own clock, back from DDS
+    from_dds(clock_to_msg(8))  # a lockstep plant in another process
+    from_dds(Clock())  # zero (a bag player before it starts): passed on, not refused here
+    assert publisher.sent == [7]
+    assert log == [7, 8, 0]
+
+
+def test_a_malformed_stamp_from_dds_reaches_the_guarded_callback_not_the_filter():
+    delivery, log = IntraProcess(), []
+    _, from_dds = delivery.subscribe('/a', lambda msg: log.append(msg.header.stamp.nanosec))
+    delivery.publish(StandInPublisher('/a', 2), sample(5))
+    delivery.drain()
+    bad = JointState()
+    bad.header.stamp.nanosec = 2_000_000_000  # unnormalised: the node's adapters refuse it
+    from_dds(bad)
+    assert log == [5, 2_000_000_000]
