@@ -255,9 +255,9 @@ class System:
     """
     The five nodes as processes on a private domain, and a probe recording the loop.
 
-    The nodes run in a namespace of their own (/f<pid>_<n>): on a machine where other test
-    runs may draw the same ROS_DOMAIN_ID, no topic, service or diagnostics name of theirs can
-    be taken for this system's.
+    The nodes run in a namespace of their own (/f<pid>_<n>), /clock included in lockstep: on
+    a machine where other test runs may draw the same ROS_DOMAIN_ID, no topic, service or
+    diagnostics name of theirs can be taken for this system's.
     """
 
     def __init__(self, tmp_dir, domain_id, params=None, topics=('truth',), label='',
@@ -314,9 +314,16 @@ class System:
         return self.recorded[name]
 
     def argv(self, name):
-        """Return the --ros-args of node name: the default file, this system's, its namespace."""
+        """
+        Return the --ros-args of node name: the default file, this system's, its namespace.
+
+        In lockstep, /clock (an absolute name, the one the namespace leaves shared) is
+        remapped into the namespace too, so that no other lockstep plant on the domain moves
+        this system's clocks.
+        """
+        clock = ('-r', f'/clock:={self.namespace}/clock') if self.lockstep else ()
         return ('--params-file', str(CONFIG), '--params-file', self.params_file,
-                '-r', f'__ns:={self.namespace}')
+                '-r', f'__ns:={self.namespace}', *clock)
 
     def start(self, name):
         """Start (or restart) node name as its own process."""

@@ -305,6 +305,12 @@ def first_divergence(lockstep, until_ns):
         parts.append(f'{name}: first at {differ}')
     safe = [stamp(msg) for msg in lockstep['effort'] if msg.frame_id == 'safe_output']
     parts.append(f'safe outputs of the controller at {safe[:8]}')
+    # The system's /clock is remapped into its namespace (fault_support.System.argv): another
+    # lockstep plant on the domain shows here, not in this system's clocks.
+    clocks = sorted(f'{info.node_namespace}/{info.node_name}' for topic in
+                    ('/clock', f'{lockstep.namespace}/clock') for info in
+                    lockstep.probe.node.get_publishers_info_by_topic(topic))
+    parts.append(f'/clock publishers now: {clocks}')
     starts, last = [[]], -1
     for msg in list(lockstep['reference']):
         if stamp(msg) < last:
