@@ -283,11 +283,12 @@ def test_interrupt_stops_every_process_it_started(tmp_path):
         assert wait_until(lambda: _children(work), 10)
         time.sleep(3.0)
         process.send_signal(signal.SIGINT)
-        assert process.wait(40) == 130
+        code = process.wait(40)
     finally:
         if process.poll() is None:
             process.kill()
     output = process.stdout.read()
+    assert code == 130, f'exit code {code}; its output:\n{output[-3000:]}'
     assert 'interrupted' in output
     assert wait_until(lambda: not _children(work), 5), _children(work)
 
