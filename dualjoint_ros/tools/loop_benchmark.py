@@ -12,7 +12,8 @@ from the loop closing to steady timing (a start-up transient), plus CPU (% of on
 resident memory of every process (psutil).  It also times, in this process, the subscription
 handlers of sensor_fusion, joint_controller and force_allocator called directly with real
 messages of an in-process closed loop (and the ring's relays the same way), and the lockstep
-closed-loop cycle rate where the plant offers ``lockstep``.  Every system figure is also given
+closed-loop cycle rate where the plant offers ``lockstep`` (``--lockstep-pairs`` runs of each,
+system and ring alternating; the median pair ratio).  Every system figure is also given
 as a ratio to the baseline's in the same layout, rate and run.  Writes benchmark.md and
 benchmark.json to the output folder (default run_output/benchmark) and prints the tables.
 
@@ -25,6 +26,7 @@ import json
 import os
 from pathlib import Path
 import signal
+import statistics
 import sys
 
 from dualjoint_ros.tools.benchmark.compute import measure_compute
@@ -74,6 +76,9 @@ def parse_args(argv):
                         help='skip the lockstep cycle-rate runs')
     parser.add_argument('--lockstep-duration', type=float, default=None,
                         help='measured time of each lockstep run (s; default --duration)')
+    parser.add_argument('--lockstep-pairs', type=int, default=3, metavar='N',
+                        help='lockstep runs per subject and layout, system and ring '
+                        'alternating; the ratio is the median of the pairs')
     parser.add_argument('--domain-id-base', type=int, default=None,
                         help='first ROS_DOMAIN_ID used (default: from the process id)')
     parser.add_argument('--quiet-wait', type=float, default=0.0, metavar='S',
@@ -90,9 +95,9 @@ def parse_args(argv):
     if args.lockstep_duration is None:
         args.lockstep_duration = args.duration
     if min(args.duration, args.lockstep_duration) <= 0 or args.warmup < 0 \
-            or args.compute_iterations < 1:
+            or args.compute_iterations < 1 or args.lockstep_pairs < 1:
         parser.error('--duration and --lockstep-duration must be > 0, --warmup >= 0, '
-                     '--compute-iterations >= 1')
+                     '--compute-iterations and --lockstep-pairs >= 1')
     if any(not 10.0 <= rate <= 5000.0 for rate in args.rates):
         parser.error('--rates must be in [10, 5000] Hz (the plant accepts no other)')
     return args
@@ -114,8 +119,8 @@ class _Domains:
         return domain
 
 
-def _measure(subject, layout, rate, domains, args, log_root, lockstep=False):
-    tag = f'{rate:g}hz_{layout}_{subject}' + ('_lockstep' if lockstep else '')
+def _measure(subject, layout, rate, domains, args, log_root, lockstep=False, tag_suffix=''):
+    tag = f'{rate:g}hz_{layout}_{subject}' + ('_lockstep' if lockstep else '') + tag_suffix
     if args.quiet_wait > 0:
         wait_for_quiet_machine(args.quiet_wait)
     try:
@@ -123,6 +128,46 @@ def _measure(subject, layout, rate, domains, args, log_root, lockstep=False):
                                  log_root / tag, lockstep)
     except BenchmarkError as error:
         return {'error': str(error)}
+
+
+def _measure_lockstep(layout, subjects, domains, args, log_root):
+    """
+    Measure the lockstep cycle rate of a layout in ``lockstep_pairs`` alternating pairs.
+
+    System and ring take turns, the order swapped every pair (system, ring, ring, system, ...),
+    so a drift of the machine's speed over the runs weighs on both alike.  Returns each pair's
+    cycle rates and ratio in ``runs``, and the medians: of the system's and the ring's rates,
+    and of the pair ratios (``ratio``, the figure judged).
+    """
+    runs = []
+    for number in range(args.lockstep_pairs):
+        order = subjects if number % 2 == 0 else subjects[::-1]
+        run = {}
+        for subject in order:
+            say(f'[lockstep {number + 1}/{args.lockstep_pairs}] {subject:8s} {layout:8s}: ',
+                end='')
+            figures = _measure(subject, layout, max(args.rates), domains, args, log_root,
+                               lockstep=True, tag_suffix=f'_{number + 1}')
+            say(f' error: {figures["error"][:300]}' if 'error' in figures
+                else f' {figures["cycles_per_wall_second"]:.0f} cycles/s')
+            run[subject] = figures
+        run['ratio'] = ratio(*(run.get(subject, {}).get('cycles_per_wall_second')
+                               for subject in SUBJECTS))
+        runs.append(run)
+    entry = {'runs': runs, 'ratio': _median(run['ratio'] for run in runs)}
+    for subject in SUBJECTS:
+        entry[subject] = _median(run.get(subject, {}).get('cycles_per_wall_second')
+                                 for run in runs)
+    if 'system' not in subjects:
+        entry['system'] = LOCKSTEP_NOT_AVAILABLE
+    return entry
+
+
+def _median(values):
+    """Return the median of the numbers among values (None if there is none)."""
+    numbers = [value for value in values
+               if isinstance(value, (int, float)) and not isinstance(value, bool)]
+    return statistics.median(numbers) if numbers else None
 
 
 def main(argv=None):
@@ -138,7 +183,8 @@ def main(argv=None):
         (layout, subject) for layout in args.layouts for subject in SUBJECTS
         if subject == 'baseline' or lockstep_available()]
     try:
-        domains = _Domains(args.domain_id_base, len(plan) + len(lockstep_runs) + 1)
+        domains = _Domains(args.domain_id_base,
+                           len(plan) + args.lockstep_pairs * len(lockstep_runs) + 1)
     except ValueError as error:
         print(f'loop_benchmark: {error}', file=sys.stderr)
         return 2
@@ -146,6 +192,7 @@ def main(argv=None):
               'settings': {'rates_hz': args.rates, 'layouts': args.layouts,
                            'duration_s': args.duration, 'warmup_s': args.warmup,
                            'lockstep_duration_s': args.lockstep_duration,
+                           'lockstep_pairs': args.lockstep_pairs,
                            'compute_iterations': args.compute_iterations,
                            'quiet_wait_s': args.quiet_wait,
                            'system_params_files': [str(Path(p).resolve())
@@ -156,7 +203,8 @@ def main(argv=None):
     failed = False
     try:
         say(f'loop_benchmark: {len(plan)} configurations of {args.duration:g} s '
-             f'(+{args.warmup:g} s warm-up), {len(lockstep_runs)} lockstep runs; '
+             f'(+{args.warmup:g} s warm-up), {args.lockstep_pairs * len(lockstep_runs)} '
+             'lockstep runs; '
              f'machine: {report["machine"]["cpu_model"]}, '
              f'{report["machine"]["logical_cores"]} cores')
         say(f'[compute] timing handlers over {args.compute_iterations} samples ...', end='')
@@ -180,20 +228,10 @@ def main(argv=None):
                 config['ratio'] = ratios(config.get('system', {}), config.get('baseline', {}))
                 report['configurations'].append(config)
         for layout in args.layouts:
-            entry = {'system': None if lockstep_available() else LOCKSTEP_NOT_AVAILABLE,
-                     'baseline': None, 'ratio': None}
-            for subject in SUBJECTS:
-                if (layout, subject) not in lockstep_runs:
-                    continue
-                say(f'[lockstep] {subject:8s} {layout:8s}: ', end='')
-                figures = _measure(subject, layout, max(args.rates), domains, args, log_root,
-                                   lockstep=True)
-                failed |= 'error' in figures
-                say(f' error: {figures["error"][:300]}' if 'error' in figures
-                     else f' {figures["cycles_per_wall_second"]:.0f} cycles/s')
-                entry[subject] = figures.get('cycles_per_wall_second')
-                entry[f'{subject}_figures'] = figures
-            entry['ratio'] = ratio(entry['system'], entry['baseline'])
+            subjects = [subject for subject in SUBJECTS if (layout, subject) in lockstep_runs]
+            entry = _measure_lockstep(layout, subjects, domains, args, log_root)
+            failed |= any('error' in figures for run in entry['runs']
+                          for figures in run.values() if isinstance(figures, dict))
             if lockstep_available():
                 config = lockstep_params(log_root)
                 entry['system_config'] = str(config)

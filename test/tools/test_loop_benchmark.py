@@ -2,6 +2,7 @@
 
 import json
 import os
+import statistics
 import subprocess
 
 import pytest
@@ -194,15 +195,16 @@ def _check_loop_figures(figures, processes):
     assert figures['windows'] == 2
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(200)
 def test_short_run_reports_every_figure(tmp_path):
     command = [executable('loop_benchmark'), '--rates', str(RATE), '--duration', '2',
-               '--warmup', '1', '--lockstep-duration', '1', '--compute-iterations', '1000',
+               '--warmup', '1', '--lockstep-duration', '1', '--lockstep-pairs', '2',
+               '--compute-iterations', '1000',
                '--output-dir', str(tmp_path),
                '--domain-id-base', str(DOMAIN_BASE)]
     env = dict(os.environ)
     env.pop('ROS_PYTHON_CHECK_FIELDS', None)
-    result = subprocess.run(command, capture_output=True, text=True, timeout=140, env=env)
+    result = subprocess.run(command, capture_output=True, text=True, timeout=190, env=env)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     report = json.loads((tmp_path / 'benchmark.json').read_text())
 
@@ -239,15 +241,32 @@ def test_short_run_reports_every_figure(tmp_path):
         sum(compute[key]['mean'] for key in parts), rel=1e-9)
     assert compute['iterations'] == 1000
 
+    available = report['settings']['lockstep_available']
     for layout in ('separate', 'composed'):
         entry = report['lockstep'][layout]
-        assert entry['baseline'] > 0.0
-        assert entry['baseline_figures']['windows'] == 1
-        if report['settings']['lockstep_available']:
-            assert entry['system'] > 0.0
-            assert entry['ratio'] == pytest.approx(entry['system'] / entry['baseline'])
+        assert len(entry['runs']) == 2
+        for run in entry['runs']:
+            assert run['baseline']['windows'] == 1
+            assert run['baseline']['cycles_per_wall_second'] > 0.0
+            if available:
+                assert run['ratio'] == pytest.approx(
+                    run['system']['cycles_per_wall_second']
+                    / run['baseline']['cycles_per_wall_second'])
+        assert entry['baseline'] == pytest.approx(statistics.median(
+            run['baseline']['cycles_per_wall_second'] for run in entry['runs']))
+        if available:
+            assert entry['system'] == pytest.approx(statistics.median(
+                run['system']['cycles_per_wall_second'] for run in entry['runs']))
+            assert entry['ratio'] == pytest.approx(statistics.median(
+                run['ratio'] for run in entry['runs']))
         else:
             assert entry['system'] == LOCKSTEP_NOT_AVAILABLE and entry['ratio'] is None
+    # The pairs alternate: system first, then the ring first (the logs are kept per run).
+    runs = [line.split(']')[1].split()[:2] for line in result.stdout.splitlines()
+            if line.startswith('[lockstep ')]
+    order = [subject for subject, layout in runs if layout == 'composed:']
+    if available:
+        assert order == ['system', 'baseline', 'baseline', 'system'], order
 
     markdown = (tmp_path / 'benchmark.md').read_text()
     assert '| 200 | composed | **ratio** |' in markdown

@@ -258,12 +258,17 @@ def render_markdown(report):
     if entries and entries[0].get('system_config'):
         lines += [f'System: the project\'s lockstep set-up `{entries[0]["system_config"]}` as it '
                   f'is (plant at {entries[0]["system_plant_rate_hz"]:g} Hz of simulated time); '
-                  'ring: each sample sent as soon as the previous one is answered.', '']
+                  'ring: each sample sent as soon as the previous one is answered.  '
+                  f'{settings["lockstep_pairs"]} pairs of '
+                  f'{settings["lockstep_duration_s"]:g} s runs per layout, system and ring '
+                  'alternating (the order swapped every pair).', '']
     rows = []
     for layout, entry in (report.get('lockstep') or {}).items():
+        pairs = ', '.join(_f(run.get('ratio'), '.2f', 'x') for run in entry.get('runs', []))
         rows.append([layout, _f(entry.get('system'), '.0f'), _f(entry.get('baseline'), '.0f'),
-                     _f(entry.get('ratio'), '.3f', 'x')])
-    lines += _table(['layout', 'system', 'baseline', 'ratio'], rows)
+                     _f(entry.get('ratio'), '.3f', 'x'), pairs])
+    lines += _table(['layout', 'system (median)', 'baseline (median)', 'ratio (median pair)',
+                     'pair ratios, in run order'], rows)
     lines += ['', '## Targets (each against the ring of this run)', '']
     lines += _table(['figure', 'system', 'ring', 'target', ''], evaluate_targets(report))
     return '\n'.join(lines) + '\n'
