@@ -78,16 +78,16 @@ class TrajectoryLimits:
         at_least('max_angle', self.max_angle, self.min_angle, TrajectoryLimitsError, ' rad',
                  strict=True)
 
-    def problem(self, point):
-        """Return what in ReferencePoint point breaks a limit, or '' if nothing does."""
-        if not self.min_angle <= point.position <= self.max_angle:
-            return (f'position {point.position:.4f} rad is outside [{self.min_angle:.4f}, '
+    def problem(self, position, velocity, acceleration):
+        """Return what in a reference (rad, rad/s, rad/s^2) breaks a limit, or '' if nothing."""
+        if not self.min_angle <= position <= self.max_angle:
+            return (f'position {position:.4f} rad is outside [{self.min_angle:.4f}, '
                     f'{self.max_angle:.4f}] rad, where both actuators carry load')
-        if abs(point.velocity) > self.max_velocity:
-            return (f'|velocity| {abs(point.velocity):.4f} rad/s exceeds max_velocity '
+        if abs(velocity) > self.max_velocity:
+            return (f'|velocity| {abs(velocity):.4f} rad/s exceeds max_velocity '
                     f'{self.max_velocity:g} rad/s')
-        if abs(point.acceleration) > self.max_acceleration:
-            return (f'|acceleration| {abs(point.acceleration):.4f} rad/s^2 exceeds '
+        if abs(acceleration) > self.max_acceleration:
+            return (f'|acceleration| {abs(acceleration):.4f} rad/s^2 exceeds '
                     f'max_acceleration {self.max_acceleration:g} rad/s^2')
         return ''
 
@@ -115,13 +115,12 @@ def _hermite(kind, start, end, duration):
             (12.0 * (p1 - p0) - 6.0 * (v1 + v0) * d - (a0 - a1) * d ** 2) / (2.0 * d ** 5))
 
 
-def _evaluate(c, s):
-    """Return the ReferencePoint of polynomial c at s seconds into its segment."""
+def _derivatives(c, s):
+    """Return (position, velocity, acceleration) of polynomial c at s seconds into its segment."""
     c0, c1, c2, c3, c4, c5 = c
-    return ReferencePoint(
-        c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5)))),
-        c1 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5))),
-        2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5)))
+    return (c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5)))),
+            c1 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5))),
+            2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5)))
 
 
 def _kind(preview):
@@ -178,16 +177,15 @@ class Trajectory:
     def _check(self, limits, knots):
         """Raise TrajectoryRefusedError naming the first waypoint or segment over a limit."""
         for index, (_, point) in enumerate(knots):
-            problem = limits.problem(point)
+            problem = limits.problem(point.position, point.velocity, point.acceleration)
             if problem:
                 raise TrajectoryRefusedError(f'{self._name(index, knots)}: {problem}')
+        linear = self.kind == 'linear'
         for index, (c, (t0, _), (t1, _)) in enumerate(zip(self._segments, knots, knots[1:])):
             duration = (t1 - t0) * _NS
             for step in range(1, CHECK_SAMPLES):
-                point = _evaluate(c, duration * step / CHECK_SAMPLES)
-                if self.kind == 'linear':
-                    point = ReferencePoint(point.position, point.velocity, 0.0)
-                problem = limits.problem(point)
+                position, velocity, acceleration = _derivatives(c, duration * step / CHECK_SAMPLES)
+                problem = limits.problem(position, velocity, 0.0 if linear else acceleration)
                 if problem:
                     raise TrajectoryRefusedError(
                         f'between {self._name(index, knots)} and '
@@ -211,10 +209,9 @@ class Trajectory:
         if not self._segments:  # one waypoint, at the start: before it, that waypoint
             return self.points[0]
         index = max(bisect_right(self._starts_ns, time_ns) - 1, 0)
-        point = _evaluate(self._segments[index], max(time_ns - self._starts_ns[index], 0) * _NS)
-        if self.kind == 'linear':
-            return ReferencePoint(point.position, point.velocity, 0.0)
-        return point
+        position, velocity, acceleration = _derivatives(
+            self._segments[index], max(time_ns - self._starts_ns[index], 0) * _NS)
+        return ReferencePoint(position, velocity, 0.0 if self.kind == 'linear' else acceleration)
 
     @property
     def hold_ns(self):

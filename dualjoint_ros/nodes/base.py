@@ -36,6 +36,7 @@ import time
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.lifecycle.publisher import LifecyclePublisher
+from rclpy.publisher import Publisher
 
 from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.parameters import Param, ParameterError
@@ -223,6 +224,8 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
 
     def _destroy_configured(self):
         for entity in self._configured_entities:
+            if isinstance(entity, Publisher):
+                self.forget_publisher(entity)
             if isinstance(entity, LifecyclePublisher):
                 self.destroy_lifecycle_publisher(entity)
             elif entity in self.timers:
@@ -235,7 +238,6 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
                 self.destroy_client(entity)
             else:
                 self.destroy_publisher(entity)
-        self._messages.clear()
         self._configured_entities, self._loop_timers = [], []
         self._watchdog_lateness = None
         self.configured = self.active = False
@@ -257,11 +259,13 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
         """
         Return the node clock's time in ns (sim time under use_sim_time).
 
-        Without simulated time the ROS clock is the system clock: time.time_ns() reads it at a
-        twentieth of the cost of building an rclpy Time, and this runs several times a sample.
+        This runs several times a sample.  Without simulated time the ROS clock is the system
+        clock: time.time_ns() reads it at a twentieth of the cost of building an rclpy Time.
+        Under simulated time the clock's handle is read directly (what Clock.now() reads),
+        a quarter of the cost of the Time object now() builds around it.
         """
         if self.sim_time:
-            return self.get_clock().now().nanoseconds
+            return self.get_clock().handle.get_now().nanoseconds
         return time.time_ns()
 
     def simulated_time_went_back(self, stamp_ns, last_stamp_ns):

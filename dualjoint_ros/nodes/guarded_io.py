@@ -87,6 +87,12 @@ class GuardedIO:
             self._intra_process.unsubscribe(*registration)
         return super().destroy_subscription(subscription)
 
+    def forget_publisher(self, publisher):
+        """Drop what publishing kept for a publisher being destroyed: message, route."""
+        self._messages.pop(publisher, None)
+        if self._intra_process is not None:
+            self._intra_process.forget(publisher)
+
     def subscribe_one_source(self, topic, handler):
         """
         Subscribe to a loop sample topic (JointState) keeping to one source (SourceLock).

@@ -67,6 +67,7 @@ class IntraProcess:
         self._subscriptions = {}  # resolved topic -> [_LocalSubscription]
         self._echoes = {}  # resolved topic -> stamps (ns) of our messages sent over DDS
         self._counts = {}  # resolved topic -> _Counts
+        self._routes = {}  # publisher -> (local subscriptions, _Counts, echoes) of its topic
         self._queue = deque()
 
     def subscribe(self, topic, callback):
@@ -77,14 +78,22 @@ class IntraProcess:
         to put before callback on the DDS subscription: it drops the process's own messages.
         """
         local = _LocalSubscription(callback)
-        self._subscriptions.setdefault(topic, []).append(local)
-        echoes = self._echoes.setdefault(topic, deque(maxlen=ECHO_MEMORY))
+        subscriptions, _, echoes = self._topic(topic)
+        subscriptions.append(local)
 
         def from_dds(msg):
             if echoes and _stamp_key(msg) in echoes:
                 return  # our own message, delivered already
             callback(msg)
         return local, from_dds
+
+    def _topic(self, topic):
+        """Return the local subscriptions, _Counts and echo stamps of topic (resolved name)."""
+        counts = self._counts.get(topic)
+        if counts is None:
+            counts = self._counts[topic] = _Counts()
+        return (self._subscriptions.setdefault(topic, []), counts,
+                self._echoes.setdefault(topic, deque(maxlen=ECHO_MEMORY)))
 
     def unsubscribe(self, topic, local):
         """Stop delivering to a registration of ``subscribe`` (its subscription destroyed)."""
@@ -93,13 +102,21 @@ class IntraProcess:
         if local in subscriptions:
             subscriptions.remove(local)
 
+    def forget(self, publisher):
+        """Drop the route of a publisher being destroyed."""
+        self._routes.pop(publisher, None)
+
     def publish(self, publisher, msg):
-        """Hand msg to the process's subscriptions of its topic; over DDS if others listen."""
-        topic = publisher.topic_name
-        subscriptions = self._subscriptions.get(topic, ())
-        counts = self._counts.get(topic)
-        if counts is None:
-            counts = self._counts[topic] = _Counts()
+        """
+        Hand msg to the process's subscriptions of its topic; over DDS if others listen.
+
+        The publisher's topic is looked up once (its name is fixed); the route holds the
+        topic's list of local subscriptions itself, so later ones are included.
+        """
+        route = self._routes.get(publisher)
+        if route is None:
+            route = self._routes[publisher] = self._topic(publisher.topic_name)
+        subscriptions, counts, echoes = route
         for local in subscriptions:
             local.pending = msg
             if not local.queued:
@@ -108,7 +125,7 @@ class IntraProcess:
         counts.local += len(subscriptions)
         if publisher.get_subscription_count() > len(subscriptions):
             if subscriptions:
-                self._echoes[topic].append(_stamp_key(msg))
+                echoes.append(_stamp_key(msg))
             publisher.publish(msg)
             counts.dds += 1
 

@@ -146,3 +146,19 @@ def test_a_malformed_stamp_from_dds_reaches_the_guarded_callback_not_the_filter(
     bad.header.stamp.nanosec = 2_000_000_000  # unnormalised: the node's adapters refuse it
     from_dds(bad)
     assert log == [5, 2_000_000_000]
+
+
+def test_a_subscription_made_after_the_first_publish_is_served_and_a_forgotten_route_rebuilt():
+    delivery, log = IntraProcess(), []
+    publisher = StandInPublisher('/a', 0)
+    delivery.publish(publisher, sample(1))  # the route is made here, with no subscription
+    delivery.subscribe('/a', received_by(log, 'a'))
+    publisher.matched = 1
+    delivery.publish(publisher, sample(2))
+    delivery.drain()
+    assert log == [('a', 2)] and publisher.sent == []  # nobody outside listened
+    delivery.forget(publisher)  # destroyed; a new publisher object on the topic takes its place
+    publisher.topic_name = '/b'
+    delivery.publish(publisher, sample(3))
+    delivery.drain()
+    assert log == [('a', 2)] and publisher.sent == [3]  # /b has no local subscription
