@@ -11,7 +11,10 @@ it is, not copied: handlers read a message during their call and keep none of it
 DDS still carries every topic to subscribers in other processes: a publisher serialises and
 sends over DDS only while it is matched with more subscriptions than the process has on its
 topic (a ``ros2 topic echo``, the recorder, a node started separately); every loop topic is
-volatile, so a subscriber that joins later misses nothing it would have had.  What DDS then
+volatile, so a subscriber that joins later misses nothing it would have had.  The matched
+count is read from DDS at most every RECOUNT_PERIOD_NS (an rcl call of about 2 us, against
+six publishes per cycle of a composed lockstep run): a subscriber outside gets every sample
+from at most 10 ms after it matched.  What DDS then
 also delivers to the process's own subscriptions (its own message, back) is recognised by its
 stamp (``header.stamp``, or a /clock message's ``clock``) and dropped; messages from publishers
 in other processes pass as before.  The ROS graph is the same as without it: every node,
@@ -31,6 +34,7 @@ __all__ = ['IntraProcess']
 
 DRAIN_BUDGET_NS = 5_000_000  # the longest one drain dispatches before the executor's turn
 ECHO_MEMORY = 256  # stamps sent over DDS remembered per topic (0.25 s at 1 kHz) to drop echoes
+RECOUNT_PERIOD_NS = 10_000_000  # the longest a publisher goes on with its matched count
 
 
 def _stamp_key(msg):
@@ -59,15 +63,27 @@ class _Counts:
         self.local = self.dds = 0
 
 
+class _Route:
+    """A publisher's view of its topic: the local subscriptions, counts, echoes, DDS matches."""
+
+    __slots__ = ('subscriptions', 'counts', 'echoes', 'matched', 'recount_ns')
+
+    def __init__(self, subscriptions, counts, echoes):
+        self.subscriptions, self.counts, self.echoes = subscriptions, counts, echoes
+        self.matched = 0  # subscriptions DDS matched with the publisher, at the last count
+        self.recount_ns = 0  # when to count them again (monotonic ns)
+
+
 class IntraProcess:
     """The delivery of one process: topics with local subscriptions, the queue to dispatch."""
 
-    def __init__(self):
+    def __init__(self, recount_period_ns=RECOUNT_PERIOD_NS):
         """Start with no local subscription and nothing queued."""
+        self._recount_period_ns = recount_period_ns
         self._subscriptions = {}  # resolved topic -> [_LocalSubscription]
         self._echoes = {}  # resolved topic -> stamps (ns) of our messages sent over DDS
         self._counts = {}  # resolved topic -> _Counts
-        self._routes = {}  # publisher -> (local subscriptions, _Counts, echoes) of its topic
+        self._routes = {}  # publisher -> _Route
         self._queue = deque()
 
     def subscribe(self, topic, callback):
@@ -111,23 +127,28 @@ class IntraProcess:
         Hand msg to the process's subscriptions of its topic; over DDS if others listen.
 
         The publisher's topic is looked up once (its name is fixed); the route holds the
-        topic's list of local subscriptions itself, so later ones are included.
+        topic's list of local subscriptions itself, so later ones are included.  The DDS
+        matches are counted again after RECOUNT_PERIOD_NS.
         """
         route = self._routes.get(publisher)
         if route is None:
-            route = self._routes[publisher] = self._topic(publisher.topic_name)
-        subscriptions, counts, echoes = route
+            route = self._routes[publisher] = _Route(*self._topic(publisher.topic_name))
+        subscriptions = route.subscriptions
         for local in subscriptions:
             local.pending = msg
             if not local.queued:
                 local.queued = True
                 self._queue.append(local)
-        counts.local += len(subscriptions)
-        if publisher.get_subscription_count() > len(subscriptions):
+        route.counts.local += len(subscriptions)
+        now = monotonic_ns()
+        if now >= route.recount_ns:
+            route.matched = publisher.get_subscription_count()
+            route.recount_ns = now + self._recount_period_ns
+        if route.matched > len(subscriptions):
             if subscriptions:
-                echoes.append(_stamp_key(msg))
+                route.echoes.append(_stamp_key(msg))
             publisher.publish(msg)
-            counts.dds += 1
+            route.counts.dds += 1
 
     def drain(self):
         """

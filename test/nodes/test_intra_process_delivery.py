@@ -5,9 +5,11 @@ Publishers are stand-ins with the three things the delivery uses (topic_name, th
 subscription count, publish); messages are real JointStates, since echoes are told by stamp.
 """
 
+import time
+
 from sensor_msgs.msg import JointState
 
-from dualjoint_ros.nodes.intra_process import IntraProcess
+from dualjoint_ros.nodes.intra_process import IntraProcess, RECOUNT_PERIOD_NS
 from msg_adapters import stamp_from_ns, stamp_to_ns
 
 
@@ -37,7 +39,7 @@ def received_by(log, name):
 
 
 def test_delivered_by_the_drain_in_order_not_inside_the_publish():
-    delivery, log = IntraProcess(), []
+    delivery, log = IntraProcess(recount_period_ns=0), []
     delivery.subscribe('/a', received_by(log, 'a'))
     delivery.subscribe('/b', received_by(log, 'b'))
     delivery.publish(StandInPublisher('/a', 1), sample(1))
@@ -48,7 +50,7 @@ def test_delivered_by_the_drain_in_order_not_inside_the_publish():
 
 
 def test_the_latest_message_wins_per_subscription_keeping_its_place():
-    delivery, log = IntraProcess(), []
+    delivery, log = IntraProcess(recount_period_ns=0), []
     delivery.subscribe('/a', received_by(log, 'a'))
     delivery.subscribe('/b', received_by(log, 'b'))
     a, b = StandInPublisher('/a', 1), StandInPublisher('/b', 1)
@@ -60,7 +62,7 @@ def test_the_latest_message_wins_per_subscription_keeping_its_place():
 
 
 def test_a_callback_that_publishes_queues_its_message_for_the_same_drain():
-    delivery, log = IntraProcess(), []
+    delivery, log = IntraProcess(recount_period_ns=0), []
     downstream = StandInPublisher('/b', 1)
 
     def relay(msg):
@@ -75,7 +77,7 @@ def test_a_callback_that_publishes_queues_its_message_for_the_same_drain():
 
 
 def test_dds_only_while_a_subscriber_outside_the_process_is_matched():
-    delivery, log = IntraProcess(), []
+    delivery, log = IntraProcess(recount_period_ns=0), []
     delivery.subscribe('/a', received_by(log, 'a'))
     publisher = StandInPublisher('/a', 1)  # matched with the local subscription only
     delivery.publish(publisher, sample(1))
@@ -95,7 +97,7 @@ def test_dds_only_while_a_subscriber_outside_the_process_is_matched():
 
 
 def test_the_process_own_message_back_from_dds_is_dropped_others_pass():
-    delivery, log = IntraProcess(), []
+    delivery, log = IntraProcess(recount_period_ns=0), []
     _, from_dds = delivery.subscribe('/a', received_by(log, 'a'))
     publisher = StandInPublisher('/a', 2)
     delivery.publish(publisher, sample(5))
@@ -106,7 +108,7 @@ def test_the_process_own_message_back_from_dds_is_dropped_others_pass():
 
 
 def test_an_unsubscribed_callback_gets_nothing_more_even_if_queued():
-    delivery, log = IntraProcess(), []
+    delivery, log = IntraProcess(recount_period_ns=0), []
     local, _ = delivery.subscribe('/a', received_by(log, 'a'))
     publisher = StandInPublisher('/a', 1)
     delivery.publish(publisher, sample(1))
@@ -123,7 +125,7 @@ def test_clock_messages_are_told_apart_by_their_clock():
 
     from msg_adapters import clock_to_msg
 
-    delivery, log = IntraProcess(), []
+    delivery, log = IntraProcess(recount_period_ns=0), []
     _, from_dds = delivery.subscribe(
         '/clock', lambda msg: log.append(msg.clock.sec * 10**9 + msg.clock.nanosec))
     publisher = StandInPublisher('/clock', 2)
@@ -138,7 +140,7 @@ def test_clock_messages_are_told_apart_by_their_clock():
 
 
 def test_a_malformed_stamp_from_dds_reaches_the_guarded_callback_not_the_filter():
-    delivery, log = IntraProcess(), []
+    delivery, log = IntraProcess(recount_period_ns=0), []
     _, from_dds = delivery.subscribe('/a', lambda msg: log.append(msg.header.stamp.nanosec))
     delivery.publish(StandInPublisher('/a', 2), sample(5))
     delivery.drain()
@@ -149,7 +151,7 @@ def test_a_malformed_stamp_from_dds_reaches_the_guarded_callback_not_the_filter(
 
 
 def test_a_subscription_made_after_the_first_publish_is_served_and_a_forgotten_route_rebuilt():
-    delivery, log = IntraProcess(), []
+    delivery, log = IntraProcess(recount_period_ns=0), []
     publisher = StandInPublisher('/a', 0)
     delivery.publish(publisher, sample(1))  # the route is made here, with no subscription
     delivery.subscribe('/a', received_by(log, 'a'))
@@ -162,3 +164,19 @@ def test_a_subscription_made_after_the_first_publish_is_served_and_a_forgotten_r
     delivery.publish(publisher, sample(3))
     delivery.drain()
     assert log == [('a', 2)] and publisher.sent == [3]  # /b has no local subscription
+
+
+def test_the_dds_matches_are_counted_again_after_the_recount_period():
+    delivery = IntraProcess(recount_period_ns=60 * 1_000_000_000)
+    publisher = StandInPublisher('/a', 0)
+    delivery.publish(publisher, sample(1))
+    publisher.matched = 1  # a subscriber outside: not seen until the next count
+    delivery.publish(publisher, sample(2))
+    assert publisher.sent == []
+    delivery = IntraProcess()  # the default period: 10 ms
+    publisher = StandInPublisher('/a', 0)
+    delivery.publish(publisher, sample(1))
+    publisher.matched = 1
+    time.sleep(RECOUNT_PERIOD_NS * 1e-9)
+    delivery.publish(publisher, sample(2))
+    assert publisher.sent == [2]
