@@ -157,19 +157,20 @@ class ValveChamberForceLoop(_ForceLoop):
     C_tp F / A^2 (``hold_creep_rate``).  The relief-valve clamp still bounds |P_L|.  The next
     ``step`` resumes force control from that state.
 
-    Integration: Heun's method (explicit RK2) on (x_v, P_L), with the command and the piston
-    velocity held over the call and internal substeps of at most ``max_substep``
-    (default 1e-4 s, the plant's own substep, so one Heun step per plant substep: 6.4
-    substeps per spool time constant; the closed loop's poles near 860 rad/s give
-    h |s| < 0.09, well inside RK2's stability region).  Halving it to 5e-5 s changes the
-    blocked-piston bandwidths by less than 0.2 Hz (98.9 / 78.9 / 50.2 Hz at 20 / 300 /
-    510 N) and the tracking error of a 5 s closed-loop run (PID, 0.3 rad sine at 1 Hz, 1 kHz)
-    by 0.0001 mrad RMS (19.4733 against 19.4734).
+    Integration: classical Runge-Kutta (RK4) on (x_v, P_L), with the command and the piston
+    velocity held over the call and internal substeps of at most ``max_substep`` (default
+    5e-4 s, the plant's own substep, so one RK4 step per plant substep: 1.3 substeps per
+    spool time constant; the closed loop's poles near 860 rad/s give h |s| < 0.45, well
+    inside RK4's stability region).  Against an independent ODE solution (scipy, rtol 1e-10)
+    of steps of up to 400 N, moving pistons included, the force is off by at most 0.15 N
+    (0.04 N with 2.5e-4 s substeps; Heun's method at 1e-4 s, used before: 0.10 N, at 2e-4 s:
+    0.46 N).  The blocked-piston bandwidths are those of 2.5e-5 s substeps to 0.01 Hz (98.86 /
+    78.94 / 50.20 Hz at 20 / 300 / 510 N, driven in 1e-4 s steps).
     """
 
     def __init__(self, bulk_modulus=2.0e8, total_volume=1.0e-4, piston_area=2.0e-4,
                  supply_pressure=4.0e6, max_flow=6.1e-5, force_gain=4.8e-3, leakage=1.0e-13,
-                 spool_bandwidth_hz=250.0, force_limit=510.0, max_substep=1.0e-4,
+                 spool_bandwidth_hz=250.0, force_limit=510.0, max_substep=5.0e-4,
                  velocity_compensation=1.0):
         """Validate the parameters (SI units) and start from rest: x_v = 0, P_L = 0."""
         self.bulk_modulus = positive_number('bulk_modulus', bulk_modulus, HydraulicsError)
@@ -244,31 +245,33 @@ class ValveChamberForceLoop(_ForceLoop):
         """
         ``step`` (or ``hold`` if centred) without the input checks; return the force (N).
 
-        For a caller that checked its inputs once for many calls (the plant, once per period):
-        force_command and piston_velocity finite floats, dt > 0 s, centred a bool.  Integrates
-        (x_v, P_L) over dt by Heun (RK2) substeps of at most max_substep: each evaluates the
-        right-hand side (class docstring) at the state and at its Euler prediction, averages
-        the two rates, then applies the relief-valve clamp.  The right-hand side is written
-        once, in the loop over the two stages; the parameters are read once per call.
+        For a caller that checked its inputs once for many calls (the plant, once per
+        substep): force_command and piston_velocity finite floats, dt > 0 s, centred a bool.
+        Integrates (x_v, P_L) over dt by classical Runge-Kutta (RK4) substeps of at most
+        max_substep: the right-hand side (class docstring) at the state, twice at the half
+        step and once at the full step, weighted 1, 2, 2, 1; then the relief-valve clamp.  The
+        right-hand side is written once, in the loop over the four stages; the parameters are
+        read once per call.
         """
         self.valves_centred = centred
         limit = self.force_limit
         command = limit if force_command > limit else max(force_command, -limit)
         count = max(int(math.ceil(dt / self.max_substep - 1e-9)), 1)
         h = dt / count
-        half_h = 0.5 * h
         area = self.piston_area
         displacement_flow = area * piston_velocity
         supply, max_flow, leakage = self.supply_pressure, self.max_flow, self.leakage
         capacitance, tau_v = self._capacitance_gain, self.spool_time_constant
         gain, pressure_limit = self.force_gain, self._pressure_limit
         feedforward = self._flow_feedforward * displacement_flow
+        # RK4's stages: the weight of the rate found at each, and where the next is taken
+        stages = ((h / 6.0, 0.5 * h), (h / 3.0, 0.5 * h), (h / 3.0, h), (h / 6.0, 0.0))
         sqrt = math.sqrt
         spool, pressure = self._spool, self._pressure
         for _ in range(count):
             start_spool, start_pressure = spool, pressure
-            spool_sum = pressure_sum = 0.0
-            for _stage in (1, 2):  # the rates at the state, then at its Euler prediction
+            spool_step = pressure_step = 0.0
+            for weight, reach in stages:
                 if centred:  # valves centred: the spool is driven to null, force loop off
                     u = 0.0
                 else:
@@ -284,12 +287,12 @@ class ValveChamberForceLoop(_ForceLoop):
                 flow = max_flow * spool * sqrt(arg) if arg > 0.0 else 0.0
                 spool_rate = (u - spool) / tau_v
                 pressure_rate = capacitance * (flow - leakage * pressure - displacement_flow)
-                spool_sum += spool_rate
-                pressure_sum += pressure_rate
-                spool = start_spool + h * spool_rate
-                pressure = start_pressure + h * pressure_rate
-            spool = start_spool + half_h * spool_sum
-            pressure = start_pressure + half_h * pressure_sum
+                spool_step += weight * spool_rate
+                pressure_step += weight * pressure_rate
+                spool = start_spool + reach * spool_rate
+                pressure = start_pressure + reach * pressure_rate
+            spool = start_spool + spool_step
+            pressure = start_pressure + pressure_step
             if pressure > pressure_limit:
                 pressure = pressure_limit
             elif pressure < -pressure_limit:

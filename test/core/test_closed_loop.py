@@ -16,19 +16,19 @@ from dualjoint_ros.core.metrics import MetricsError, tracking_summary
 from dualjoint_ros.core.trajectory import DemoSequence, ReferenceProfile
 
 # The lockstep ROS system (test/nodes/test_system.py: config/dualjoint.yaml + lockstep.yaml +
-# profile sine, i.e. offset 0.785, amplitude 0.3 rad, 0.5 Hz, PID defaults, seed 1) was run
-# once and joint/true_state recorded (again since the force loop integrates in 1e-4 s
-# substeps; test_system checks that run against simulate() bit for bit).  Its RMS of
-# gamma_des - gamma over 4-8 s of simulated time was 2.4879 mrad (2001 samples), and these
-# true angles (rad) at three stamps (ns):
-LOCKSTEP_SINE_RMS = 2.4879277722866435e-3
+# profile sine, i.e. offset 0.785, amplitude 0.3 rad, 0.5 Hz, PID defaults, seed 1) gives
+# joint/true_state equal to simulate()'s bit for bit (test_system checks it on every run).
+# These values were recorded from simulate() with the plant's velocity-Verlet integration in
+# 5e-4 s substeps and RK4 force loops: the RMS of gamma_des - gamma over 4-8 s of simulated
+# time, 2.4810 mrad (2001 samples), and the true angles (rad) at three stamps (ns):
+LOCKSTEP_SINE_RMS = 2.4810272136628403e-3
 LOCKSTEP_SINE_GAMMA = {
-    4_000_000_000: 0.7816838600207114,
-    6_000_000_000: 0.7813445574776725,
-    8_000_000_000: 0.7814515248617941,
+    4_000_000_000: 0.7816944472329322,
+    6_000_000_000: 0.7813544497043992,
+    8_000_000_000: 0.7814613179475893,
 }
-# The same run with inertia_estimate 0.2 (the paper's underestimated inertia): 136.17 mrad.
-LOCKSTEP_UNDERESTIMATED_RMS = 0.13616737535237153
+# The same run with inertia_estimate 0.2 (the paper's underestimated inertia): 136.22 mrad.
+LOCKSTEP_UNDERESTIMATED_RMS = 0.1362226075618389
 
 SINE = ReferenceProfile('sine')  # 0.3 rad at 0.5 Hz about 0.785 rad, as the lockstep test
 QUIET_PLANT = {'length_noise_std': 0.0, 'length_quantization': 0.0, 'velocity_noise_std': 0.0,
@@ -130,7 +130,7 @@ def test_underestimated_inertia_tracks_much_worse(lockstep_sine):
     nominal = lockstep_sine.rms_error(4.0, 8.0)
     worse = run.rms_error(4.0, 8.0)
     assert worse > 20.0 * nominal
-    assert worse == pytest.approx(LOCKSTEP_UNDERESTIMATED_RMS, rel=1e-9)  # the ROS run's
+    assert worse == pytest.approx(LOCKSTEP_UNDERESTIMATED_RMS, rel=1e-9)
 
 
 def test_unstable_loop_is_flagged_not_raised():

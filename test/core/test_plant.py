@@ -21,11 +21,11 @@ FRICTIONLESS = {'viscous_friction': 0.0, 'coulomb_friction': 0.0}
 class IdealForce:
     """A force source with no dynamics, for closed-form checks of the joint dynamics."""
 
-    def __init__(self):
-        self.force = 0.0
+    def __init__(self, force=0.0):
+        self.initial_force = self.force = force
 
     def reset(self):
-        self.force = 0.0
+        self.force = self.initial_force
 
     def advance(self, force_command, piston_velocity, dt, centred):
         if not centred:  # held: no oil column to model, the force stays as it was
@@ -65,7 +65,11 @@ def test_constant_torque_gives_the_closed_form_motion():
 @pytest.mark.parametrize('forces', [(40.0, 40.0), (60.0, -20.0), (0.0, -50.0)])
 def test_actuator_forces_drive_the_joint_through_the_jacobian_transpose(forces):
     geometry = Geometry()
-    plant = JointPlant(force_loop_factory=IdealForce, initial_angle=0.6, **FRICTIONLESS)
+    # The sources hold their forces from t = 0: the plant's integrator takes a force as
+    # continuous over a substep (as every force loop's is), not as a jump at its start.
+    sources = iter([IdealForce(forces[0]), IdealForce(forces[1])])
+    plant = JointPlant(force_loop_factory=lambda: next(sources), initial_angle=0.6,
+                       **FRICTIONLESS)
     samples = _run(plant, 0.3, *forces)
 
     def rhs(_t, state):
