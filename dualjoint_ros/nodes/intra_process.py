@@ -14,10 +14,10 @@ topic (a ``ros2 topic echo``, the recorder, a node started separately); every lo
 volatile, so a subscriber that joins later misses nothing it would have had.  The matched
 count is read from DDS at most every RECOUNT_PERIOD_NS (an rcl call of about 2 us, against
 six publishes per cycle of a composed lockstep run): a subscriber outside gets every sample
-from at most 10 ms after it matched.  What DDS then
-also delivers to the process's own subscriptions (its own message, back) is recognised by its
-stamp (``header.stamp``, or a /clock message's ``clock``) and dropped; messages from publishers
-in other processes pass as before.  The ROS graph is the same as without it: every node,
+from at most 10 ms after it matched.  What DDS then also delivers to the process's own
+subscriptions (its own message, back) is recognised by its stamp (``header.stamp``, or a
+/clock message's ``clock``) and dropped; messages from publishers in other processes pass as
+before.  The ROS graph is the same as without it: every node,
 publisher and subscription exists in DDS.
 
 Every subscription of a node of the process takes part (DualJointNode.create_subscription),
@@ -54,23 +54,25 @@ class _LocalSubscription:
         self.queued = False
 
 
-class _Counts:
-    """Deliveries of one topic to local subscriptions, and messages sent over DDS, since a take."""
+class _Topic:
+    """One topic of the process: its local subscriptions, the echo stamps, the counts."""
 
-    __slots__ = ('local', 'dds')
+    __slots__ = ('subscriptions', 'echoes', 'local', 'dds')
 
     def __init__(self):
-        self.local = self.dds = 0
+        self.subscriptions = []  # _LocalSubscription
+        self.echoes = deque(maxlen=ECHO_MEMORY)  # stamps (ns) of our messages sent over DDS
+        self.local = self.dds = 0  # local deliveries and DDS sends since the last take
 
 
 class _Route:
-    """A publisher's view of its topic: the local subscriptions, counts, echoes, DDS matches."""
+    """A publisher's topic and how many subscriptions DDS matched with it at the last count."""
 
-    __slots__ = ('subscriptions', 'counts', 'echoes', 'matched', 'recount_ns')
+    __slots__ = ('topic', 'matched', 'recount_ns')
 
-    def __init__(self, subscriptions, counts, echoes):
-        self.subscriptions, self.counts, self.echoes = subscriptions, counts, echoes
-        self.matched = 0  # subscriptions DDS matched with the publisher, at the last count
+    def __init__(self, topic):
+        self.topic = topic
+        self.matched = 0
         self.recount_ns = 0  # when to count them again (monotonic ns)
 
 
@@ -80,9 +82,7 @@ class IntraProcess:
     def __init__(self, recount_period_ns=RECOUNT_PERIOD_NS):
         """Start with no local subscription and nothing queued."""
         self._recount_period_ns = recount_period_ns
-        self._subscriptions = {}  # resolved topic -> [_LocalSubscription]
-        self._echoes = {}  # resolved topic -> stamps (ns) of our messages sent over DDS
-        self._counts = {}  # resolved topic -> _Counts
+        self._topics = {}  # resolved topic name -> _Topic
         self._routes = {}  # publisher -> _Route
         self._queue = deque()
 
@@ -94,8 +94,9 @@ class IntraProcess:
         to put before callback on the DDS subscription: it drops the process's own messages.
         """
         local = _LocalSubscription(callback)
-        subscriptions, _, echoes = self._topic(topic)
-        subscriptions.append(local)
+        state = self._topic(topic)
+        state.subscriptions.append(local)
+        echoes = state.echoes
 
         def from_dds(msg):
             if echoes and _stamp_key(msg) in echoes:
@@ -104,19 +105,18 @@ class IntraProcess:
         return local, from_dds
 
     def _topic(self, topic):
-        """Return the local subscriptions, _Counts and echo stamps of topic (resolved name)."""
-        counts = self._counts.get(topic)
-        if counts is None:
-            counts = self._counts[topic] = _Counts()
-        return (self._subscriptions.setdefault(topic, []), counts,
-                self._echoes.setdefault(topic, deque(maxlen=ECHO_MEMORY)))
+        """Return the _Topic of topic (resolved name), made on first use."""
+        state = self._topics.get(topic)
+        if state is None:
+            state = self._topics[topic] = _Topic()
+        return state
 
     def unsubscribe(self, topic, local):
         """Stop delivering to a registration of ``subscribe`` (its subscription destroyed)."""
         local.callback = None
-        subscriptions = self._subscriptions.get(topic, [])
-        if local in subscriptions:
-            subscriptions.remove(local)
+        state = self._topics.get(topic)
+        if state is not None and local in state.subscriptions:
+            state.subscriptions.remove(local)
 
     def forget(self, publisher):
         """Drop the route of a publisher being destroyed."""
@@ -126,29 +126,29 @@ class IntraProcess:
         """
         Hand msg to the process's subscriptions of its topic; over DDS if others listen.
 
-        The publisher's topic is looked up once (its name is fixed); the route holds the
-        topic's list of local subscriptions itself, so later ones are included.  The DDS
-        matches are counted again after RECOUNT_PERIOD_NS.
+        The publisher's topic is looked up once (its name is fixed); the DDS matches are
+        counted again after RECOUNT_PERIOD_NS.
         """
         route = self._routes.get(publisher)
         if route is None:
-            route = self._routes[publisher] = _Route(*self._topic(publisher.topic_name))
-        subscriptions = route.subscriptions
+            route = self._routes[publisher] = _Route(self._topic(publisher.topic_name))
+        state = route.topic
+        subscriptions = state.subscriptions
         for local in subscriptions:
             local.pending = msg
             if not local.queued:
                 local.queued = True
                 self._queue.append(local)
-        route.counts.local += len(subscriptions)
+        state.local += len(subscriptions)
         now = monotonic_ns()
         if now >= route.recount_ns:
             route.matched = publisher.get_subscription_count()
             route.recount_ns = now + self._recount_period_ns
         if route.matched > len(subscriptions):
             if subscriptions:
-                route.echoes.append(_stamp_key(msg))
+                state.echoes.append(_stamp_key(msg))
             publisher.publish(msg)
-            route.counts.dds += 1
+            state.dds += 1
 
     def drain(self):
         """
@@ -175,8 +175,8 @@ class IntraProcess:
         """Return {topic: (local deliveries, sent over DDS)} since the last take; reset them."""
         taken = {}
         for topic in topics:
-            counts = self._counts.get(topic)
-            if counts is not None:
-                taken[topic] = (counts.local, counts.dds)
-                counts.local = counts.dds = 0
+            state = self._topics.get(topic)
+            if state is not None:
+                taken[topic] = (state.local, state.dds)
+                state.local = state.dds = 0
         return taken
