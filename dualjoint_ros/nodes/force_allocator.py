@@ -145,7 +145,7 @@ class ForceAllocatorNode(DualJointNode):
                 f'refused implausible effort command {effort.tau:.6g} N m: beyond '
                 f'refuse_torque_above = {self.params["refuse_torque_above"]:g} N m'))
             return
-        self.command_input.arrived(now)
+        self.command_input.arrived(self.arrival_ns(stamp, now))
         if self.safe:  # the commands restart: the force loops take a step from rest
             self.stage.health.restart()
             self.safe = False

@@ -256,7 +256,7 @@ class HydraulicPlantNode(DualJointNode):
         self.command = (max(-limit, min(limit, command.force_1)),
                         max(-limit, min(limit, command.force_2)))
         self.command_safe = safe
-        self.command_input.arrived(now)
+        self.command_input.arrived(self.arrival_ns(stamp, now))
         if safe or not self.timing.answer(stamp, now):
             return
         self.stepping.answered()

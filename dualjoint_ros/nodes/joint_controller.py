@@ -224,7 +224,7 @@ class JointControllerNode(DualJointNode):
         """
         stamp = stamp_to_ns(msg.header.stamp)
         reading = joint_reading_from_msg(msg)
-        self.state_input.arrived(self.now_ns())
+        self.state_input.arrived(self.arrival_ns(stamp, self.now_ns()))
         if self.simulated_time_went_back(stamp, self.stage.last_stamp_ns):
             self._restart_from(stamp)
         if self.sim_time and not self.track.covers(stamp):

@@ -89,7 +89,7 @@ class SensorFusionNode(DualJointNode):
         """Fuse one sample (FusionStage) and publish joint/state with its stamp."""
         stamp = stamp_to_ns(msg.header.stamp)
         reading = actuator_reading_from_msg(msg)
-        self.input.arrived(self.now_ns())
+        self.input.arrived(self.arrival_ns(stamp, self.now_ns()))
         stage = self.stage
         if self.simulated_time_went_back(stamp, stage.last_stamp_ns):
             stage.reset()

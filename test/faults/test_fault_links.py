@@ -397,11 +397,11 @@ def test_lockstep_plant_restart_sends_the_clock_back_and_the_loop_resumes(lockst
     assert kick_second <= kick_first + 1.0, (kick_second, kick_first)
     assert steady < 5.0, steady  # the sine needs about 1.5 N m
     assert rms_second < 5e-3, f'{1e3 * rms_second:.2f} mrad'
-    # Lockstep repeats sample for sample: the restarted run is the first one again, exactly
-    # in 25 of 26 runs.  Once (CI, cause not found) the answers differed by up to 0.10, which
-    # can only have been torque (N m): an angle 0.1 rad off would have moved the PID's torque
-    # by hundreds of N m.  The bounds are far below what a restart that kept state from the
-    # old run, or a wound-up integral, gives.
+    # Lockstep repeats sample for sample: the restarted run is the first one again.  The
+    # bounds are far below what a restart that kept state from the old run, or a wound-up
+    # integral, gives.  A watchdog tripped by a node's late first /clock (a safe output in one
+    # run only) made the runs part by 6.6 mrad; arrivals now count at their stamps
+    # (test_loop_handlers: a clock behind the samples).
     assert angle_off < 5e-3, f'the two runs differ by up to {1e3 * angle_off:.3f} mrad ' \
         f'({first_divergence(lockstep, until)})'
     assert torque_off < 0.5, f'the two runs differ by up to {torque_off:.3f} N m ' \

@@ -288,6 +288,37 @@ def test_allocator_fault_monitor_starts_afresh_when_simulated_time_goes_back(mak
     assert node.detected_failures() == []
 
 
+def test_a_clock_behind_the_samples_trips_no_watchdog_when_it_catches_up(make_node):
+    """
+    Under use_sim_time, samples taken while the node's clock is behind count at their stamps.
+
+    A node's first /clock can come after its first samples (the clock has its own DDS
+    reader, matched on its own): the watchdog then sends no safe output when the clock jumps
+    to the loop's time.  Once seen in a lockstep run: a safe output at 0.2 s of sim time, and
+    the run no longer repeated.
+    """
+    from dualjoint_ros.core.signals import JointReading
+    from dualjoint_ros.nodes.joint_controller import JointControllerNode
+    from msg_adapters import joint_reading_to_msg
+    controller = make_node(JointControllerNode, use_sim_time=True)
+    allocator = make_node(ForceAllocatorNode, use_sim_time=True)
+    efforts, forces = Recorder(controller.publisher), Recorder(allocator.publisher)
+    assert controller.now_ns() == 0 and allocator.now_ns() == 0  # no /clock yet
+    last = 99 * 2_000_000
+    for stamp in range(2_000_000, last + 1, 2_000_000):
+        controller.on_state(joint_reading_to_msg(JointReading(0.6, 0.0, 0.0), stamp))
+        allocator.on_effort(effort_to_msg(EffortCommand(1.0, 0.6), stamp))
+    assert len(forces.sent) == 99
+    for node in (controller, allocator):
+        node.now_ns = lambda: last + 2_000_000  # the first /clock
+        node.on_watchdog()
+    assert not any(safe for *_, safe in efforts.sent + forces.sent)
+    for node in (controller, allocator):  # an input silent for input_timeout still trips
+        node.now_ns = lambda: last + 60_000_000
+        node.on_watchdog()
+    assert efforts.sent[-1][3] and forces.sent[-1][3]
+
+
 def test_allocator_compares_no_forces_while_the_plant_holds_on_its_safe_output(make_node):
     # In the safe state the plant holds with its valves centred: the measured forces are the
     # oil columns' answer to the motion, not a commanded force, and must not latch a failure.

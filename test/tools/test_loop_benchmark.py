@@ -22,8 +22,9 @@ from dualjoint_ros.tools.benchmark.figures import (
 
 RATE = 200.0
 # The benchmark's block of domains: 215-232, clear of the 1-200 the other tests use and of
-# Linux's ephemeral ports; a run needs at most 9 of them.
-DOMAIN_BASE = 215 + int(os.environ.get('ROS_DOMAIN_ID', '0')) % 9
+# Linux's ephemeral ports. The short run below needs 13 of them (2 rate runs per layout, 2
+# lockstep pairs per layout, compute), so its base is one of 215-220.
+DOMAIN_BASE = 215 + int(os.environ.get('ROS_DOMAIN_ID', '0')) % 6
 
 
 def _window(start_s, end_s, rate, hit_rate, misses, p50, p99, peak):
