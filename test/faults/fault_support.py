@@ -34,6 +34,9 @@ from msg_adapters import reference_from_msg, stamp_to_ns, VALVES_CENTRED
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'config' / 'dualjoint.yaml'
+# The discovery profile the main job and scripts/start_system.sh load (docs/performance.md):
+# the fault table's restart times are those of the system as users run it.
+DISCOVERY_PROFILE = ROOT / 'config' / 'fastdds_fast_discovery.xml'
 LOCKSTEP = ROOT / 'config' / 'lockstep.yaml'
 NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
          'reference_generator')
@@ -269,6 +272,7 @@ class System:
         self.namespace = f'/f{os.getpid()}_{next(_NAMESPACES)}'
         self.lockstep = lockstep
         self.processes = Processes(domain_id, self.tmp_dir)
+        self.processes.env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(DISCOVERY_PROFILE)
         self.nodes = {}
         self.probe = None
         self._restarts = 0
