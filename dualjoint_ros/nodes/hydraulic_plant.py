@@ -31,12 +31,12 @@ from sensor_msgs.msg import JointState
 from dualjoint_ros.core.hydraulics import FORCE_MODELS
 from dualjoint_ros.core.metrics import LoopTiming
 from dualjoint_ros.core.parameters import Param, ParameterError
-from dualjoint_ros.core.plant import (
+from dualjoint_ros.core.plant import JointPlant
+from dualjoint_ros.core.plant_inputs import (
     ACTUATOR_FAULT_MODES,
     ActuatorFault,
     Disturbance,
     DISTURBANCE_KINDS,
-    JointPlant,
     SENSOR_FAULT_MODES,
     SensorFault,
 )

@@ -10,7 +10,8 @@ from scipy.integrate import solve_ivp
 
 from dualjoint_ros.core.geometry import Geometry
 from dualjoint_ros.core.hydraulics import FORCE_MODELS
-from dualjoint_ros.core.plant import Disturbance, JointPlant, PlantError, PlantSample, SENSORS
+from dualjoint_ros.core.plant import JointPlant, PlantSample
+from dualjoint_ros.core.plant_inputs import Disturbance, PlantError, SENSORS
 
 PERIOD = 0.002
 QUIET = {'length_noise_std': 0.0, 'length_quantization': 0.0, 'velocity_noise_std': 0.0,
