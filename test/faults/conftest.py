@@ -1,11 +1,12 @@
 """
 The fault-injection suite's summary: one table row per injected fault (issue 6).
 
-Tests add rows to fault_support.TABLE as they measure; at the end of the run the table is
+Tests add rows to fault_analysis.TABLE as they measure; at the end of the run the table is
 printed in the terminal summary and written to run_output/fault_table.md.
 """
 
-from fault_support import ROOT, TABLE
+from fault_analysis import TABLE
+from fault_support import ROOT
 
 OUTPUT = ROOT / 'run_output' / 'fault_table.md'
 

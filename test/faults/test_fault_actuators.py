@@ -15,27 +15,22 @@ latched after the fault is removed, and recovery through ~/clear_actuator_faults
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from fault_support import (
+from fault_analysis import (
     back_within,
     clean_errors,
-    DIAGNOSTICS_PERIOD_S,
     error_stats,
-    fault_values,
     finite_everywhere,
-    GEOMETRY,
     in_window,
     latched_failures,
     ms,
-    now_ns,
     plant_stamps,
     probe_missed,
     since,
-    sine_system,
-    stamp,
     TABLE,
     tracking_errors,
     wait_tracking,
 )
+from fault_support import DIAGNOSTICS_PERIOD_S, fault_values, GEOMETRY, now_ns, sine_system, stamp
 import pytest
 from ros_helpers import wait_until
 

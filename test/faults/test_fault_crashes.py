@@ -31,37 +31,39 @@ import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from fault_support import (
+from fault_analysis import (
     back_within,
     clean_errors,
-    DIAGNOSTICS_PERIOD_S,
     error_stats,
     held_from,
     hold_figures,
     hold_note,
     in_window,
-    INPUT_TIMEOUT_NS,
-    is_level,
-    last_reports,
     latched_failures,
     max_pid_integral,
     ms,
-    NODES,
-    now_ns,
     plant_stalls,
     probe_missed,
     released_after,
     rest_bound,
     safe_outputs,
     since,
-    sine_system,
-    stamp,
     swing_bound,
     TABLE,
     tracking_errors,
     unanswered_ns,
     wait_tracking,
     watchdog_late,
+)
+from fault_support import (
+    DIAGNOSTICS_PERIOD_S,
+    INPUT_TIMEOUT_NS,
+    is_level,
+    last_reports,
+    NODES,
+    now_ns,
+    sine_system,
+    stamp,
     WATCHDOG_PERIOD_NS,
 )
 import pytest

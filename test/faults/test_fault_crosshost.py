@@ -22,17 +22,8 @@ import subprocess
 import sys
 import time
 
-from fault_support import (
-    CONFIG,
-    INPUT_TIMEOUT_NS,
-    ms,
-    since,
-    SINE,
-    swing_bound,
-    TABLE,
-    WATCHDOG_PERIOD_NS,
-    write_params,
-)
+from fault_analysis import ms, since, swing_bound, TABLE
+from fault_support import CONFIG, INPUT_TIMEOUT_NS, SINE, WATCHDOG_PERIOD_NS, write_params
 import pytest
 from ros_helpers import executable, next_domain_id, Processes, wait_until
 

@@ -15,17 +15,8 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from fault_support import (
-    clean_errors,
-    DIAGNOSTICS_PERIOD_S,
-    error_stats,
-    now_ns,
-    sine_system,
-    stamp,
-    TABLE,
-    tracking_errors,
-    wait_tracking,
-)
+from fault_analysis import clean_errors, error_stats, TABLE, tracking_errors, wait_tracking
+from fault_support import DIAGNOSTICS_PERIOD_S, now_ns, sine_system, stamp
 import pytest
 from ros_helpers import wait_until
 from sensor_msgs.msg import JointState

@@ -19,33 +19,35 @@ import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from fault_support import (
+from fault_analysis import (
     back_within,
     clean_errors,
-    DIAGNOSTICS_PERIOD_S,
     error_stats,
     finite_everywhere,
     held_from,
     hold_figures,
     hold_note,
     in_window,
-    INPUT_TIMEOUT_NS,
     latched_failures,
     max_pid_integral,
     max_torque,
     ms,
-    now_ns,
     probe_missed,
     ReferenceTrack,
     since,
-    SINE,
-    sine_system,
-    stamp,
     swing_bound,
-    System,
     TABLE,
     tracking_errors,
     wait_tracking,
+)
+from fault_support import (
+    DIAGNOSTICS_PERIOD_S,
+    INPUT_TIMEOUT_NS,
+    now_ns,
+    SINE,
+    sine_system,
+    stamp,
+    System,
 )
 import pytest
 from ros_helpers import next_domain_id, wait_until

@@ -23,38 +23,40 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from fault_support import (
+from fault_analysis import (
     back_within,
     clean_errors,
-    DIAGNOSTICS_PERIOD_S,
     error_stats,
-    fault_values,
     finite_everywhere,
     first_mode,
     fusion_modes,
-    GEOMETRY,
     held_from,
     hold_figures,
     hold_note,
     in_window,
-    INPUT_TIMEOUT_NS,
-    is_level,
-    LEVELS,
     max_torque,
     ms,
-    NODES,
-    now_ns,
     plant_stamps,
     probe_missed,
     samples_between,
     since,
-    sine_system,
-    stamp,
     swing_bound,
-    System,
     TABLE,
     tracking_errors,
     wait_tracking,
+)
+from fault_support import (
+    DIAGNOSTICS_PERIOD_S,
+    fault_values,
+    GEOMETRY,
+    INPUT_TIMEOUT_NS,
+    is_level,
+    LEVELS,
+    NODES,
+    now_ns,
+    sine_system,
+    stamp,
+    System,
     WATCHDOG_PERIOD_NS,
 )
 import pytest
