@@ -42,6 +42,7 @@ from dualjoint_ros.core.plant_inputs import (
 )
 from dualjoint_ros.core.signals import ActuatorReading, JointReading
 from dualjoint_ros.nodes.base import DualJointNode
+from dualjoint_ros.nodes.matched_count import MatchedCount
 from dualjoint_ros.nodes.node_parameters import geometry_from, GEOMETRY_PARAMS, INPUT_TIMEOUT
 from dualjoint_ros.nodes.plant_stepping import LockstepStepping, RealTimeStepping
 from dualjoint_ros.nodes.process import run
@@ -186,6 +187,7 @@ class HydraulicPlantNode(DualJointNode):
             JointState, 'actuators/state', sample_qos)
         self.truth_publisher = self.create_lifecycle_publisher(
             JointState, 'joint/true_state', sample_qos)
+        self.truth_listeners = MatchedCount(self.truth_publisher)
         self.command_topic = self.subscribe(
             JointState, 'actuators/force_command', self.on_force_command).topic_name
         self.stepping = (LockstepStepping if self.lockstep else RealTimeStepping)(self)
@@ -289,7 +291,7 @@ class HydraulicPlantNode(DualJointNode):
             sample.measured_rho_1, sample.measured_rho_2, sample.measured_rho_1_dot,
             sample.measured_rho_2_dot, sample.measured_force_1, sample.measured_force_2),
             stamp_ns, dropout)
-        if not self.truth_publisher.get_subscription_count():
+        if not self.truth_listeners.get():
             return  # the truth is for monitors and recorders: not built when none listens
         j_1, j_2 = self.plant.geometry.jacobian(sample.gamma)
         self.publish(self.truth_publisher, joint_reading_to_msg, JointReading(

@@ -13,8 +13,8 @@ sends over DDS only while it is matched with more subscriptions than the process
 topic (a ``ros2 topic echo``, the recorder, a node started separately); every loop topic is
 volatile, so a subscriber that joins later misses nothing it would have had.  The matched
 count is read from DDS at most every RECOUNT_PERIOD_NS (an rcl call of about 2 us, against
-six publishes per cycle of a composed lockstep run): a subscriber outside gets every sample
-from at most 10 ms after it matched.  What DDS then also delivers to the process's own
+six publishes per cycle of a composed lockstep run; matched_count): a subscriber outside gets
+every sample from at most 10 ms after it matched.  What DDS then also delivers to the process's own
 subscriptions (its own message, back) is recognised by its stamp (``header.stamp``, or a
 /clock message's ``clock``) and dropped; messages from publishers in other processes pass as
 before.  The ROS graph is the same as without it: every node,
@@ -30,11 +30,12 @@ from time import monotonic_ns
 
 from rosgraph_msgs.msg import Clock
 
+from dualjoint_ros.nodes.matched_count import MatchedCount, RECOUNT_PERIOD_NS
+
 __all__ = ['IntraProcess']
 
 DRAIN_BUDGET_NS = 5_000_000  # the longest one drain dispatches before the executor's turn
 ECHO_MEMORY = 256  # stamps sent over DDS remembered per topic (0.25 s at 1 kHz) to drop echoes
-RECOUNT_PERIOD_NS = 10_000_000  # the longest a publisher goes on with its matched count
 
 
 def _stamp_key(msg):
@@ -66,14 +67,13 @@ class _Topic:
 
 
 class _Route:
-    """A publisher's topic and how many subscriptions DDS matched with it at the last count."""
+    """A publisher's topic and how many subscriptions DDS matched with it (MatchedCount)."""
 
-    __slots__ = ('topic', 'matched', 'recount_ns')
+    __slots__ = ('topic', 'matched')
 
-    def __init__(self, topic):
+    def __init__(self, topic, matched):
         self.topic = topic
-        self.matched = 0
-        self.recount_ns = 0  # when to count them again (monotonic ns)
+        self.matched = matched
 
 
 class IntraProcess:
@@ -131,7 +131,9 @@ class IntraProcess:
         """
         route = self._routes.get(publisher)
         if route is None:
-            route = self._routes[publisher] = _Route(self._topic(publisher.topic_name))
+            route = self._routes[publisher] = _Route(
+                self._topic(publisher.topic_name),
+                MatchedCount(publisher, self._recount_period_ns))
         state = route.topic
         subscriptions = state.subscriptions
         for local in subscriptions:
@@ -140,11 +142,7 @@ class IntraProcess:
                 local.queued = True
                 self._queue.append(local)
         state.local += len(subscriptions)
-        now = monotonic_ns()
-        if now >= route.recount_ns:
-            route.matched = publisher.get_subscription_count()
-            route.recount_ns = now + self._recount_period_ns
-        if route.matched > len(subscriptions):
+        if route.matched.get() > len(subscriptions):
             if subscriptions:
                 state.echoes.append(_stamp_key(msg))
             publisher.publish(msg)

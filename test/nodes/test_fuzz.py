@@ -46,6 +46,7 @@ from dualjoint_ros.core.signals import (
     ReferencePoint,
     ReferencePreview,
 )
+from dualjoint_ros.nodes.matched_count import MatchedCount
 from dualjoint_ros.nodes.system import NODE_CLASSES
 from msg_adapters import (
     ACTUATOR_NAMES,
@@ -343,6 +344,8 @@ class Harness:
         for publisher in list(node.publishers):
             publisher.publish = functools.partial(self.record, publisher.topic_name)
             publisher.get_subscription_count = lambda: 1  # every output is built and checked
+        if hasattr(node, 'truth_listeners'):  # the plant: a count taken before the stand-in
+            node.truth_listeners = MatchedCount(node.truth_publisher)
         self.callbacks = {}
         for subscription in node.subscriptions:
             callback = subscription.callback

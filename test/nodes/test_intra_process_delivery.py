@@ -9,7 +9,8 @@ import time
 
 from sensor_msgs.msg import JointState
 
-from dualjoint_ros.nodes.intra_process import IntraProcess, RECOUNT_PERIOD_NS
+from dualjoint_ros.nodes.intra_process import IntraProcess
+from dualjoint_ros.nodes.matched_count import RECOUNT_PERIOD_NS
 from msg_adapters import stamp_from_ns, stamp_to_ns
 
 

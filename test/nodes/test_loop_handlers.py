@@ -20,6 +20,7 @@ from dualjoint_ros.core.allocation import allocate
 from dualjoint_ros.core.signals import ActuatorReading, EffortCommand, ForceCommand
 from dualjoint_ros.nodes.force_allocator import ForceAllocatorNode
 from dualjoint_ros.nodes.hydraulic_plant import _plant, HydraulicPlantNode
+from dualjoint_ros.nodes.matched_count import RECOUNT_PERIOD_NS
 from dualjoint_ros.nodes.sensor_fusion import SensorFusionNode
 from msg_adapters import (
     actuator_reading_to_msg,
@@ -121,6 +122,7 @@ def test_plant_builds_the_truth_only_while_something_subscribes(plant, context):
         while node.truth_publisher.get_subscription_count() < 1:
             assert time.monotonic() < deadline, 'the listener was never matched'
             time.sleep(0.01)
+        time.sleep(RECOUNT_PERIOD_NS * 1e-9)  # the plant counts its listeners every 10 ms
         clock[0] += PERIOD_NS
         node.stepping.on_timer()
     finally:
