@@ -4,8 +4,17 @@ __all__ = ['InputWatchdog', 'CallLateness', 'SourceLock']
 
 
 class InputWatchdog:
-    """Track the arrival time (ns) of one input; stale once older than timeout (s)."""
+    """
+    Track the arrival time (ns) of one input; stale once older than timeout (s).
 
+    An arrival may be recorded up to AHEAD_NS ahead of the clock (under simulated time, a
+    sample's stamp when the node's clock is still behind the samples).  A clock more than
+    AHEAD_NS behind the last arrival has gone back (a lockstep plant restarted, a stepped
+    system clock): the age then counts from the clock's new time, so the watchdog is never
+    blind for longer than the timeout after such a jump.
+    """
+
+    AHEAD_NS = 1_000_000_000
     __slots__ = ('last_ns', 'timeout_ns', 'tripped')
 
     def __init__(self, timeout):
@@ -18,18 +27,27 @@ class InputWatchdog:
         """Change the timeout (s)."""
         self.timeout_ns = int(timeout * 1e9)
 
-    def arrived(self, now_ns):
-        """Record a good input at now_ns (it ends a stale period)."""
-        self.last_ns = now_ns
+    def arrived(self, time_ns):
+        """Record a good input as of time_ns (it ends a stale period)."""
+        self.last_ns = time_ns
         self.tripped = False
 
+    def _last(self, now_ns):
+        """Return the last arrival, moved to now_ns if the clock has gone back behind it."""
+        last = self.last_ns
+        if last is not None and now_ns < last - self.AHEAD_NS:
+            last = self.last_ns = now_ns
+        return last
+
     def age(self, now_ns):
-        """Return the input's age in s, or None before the first input."""
-        return None if self.last_ns is None else (now_ns - self.last_ns) * 1e-9
+        """Return the input's age in s (>= 0), or None before the first input."""
+        last = self._last(now_ns)
+        return None if last is None else max(now_ns - last, 0) * 1e-9
 
     def is_stale(self, now_ns):
         """Return True when the input is stale at now_ns (latches until the next arrival)."""
-        if self.last_ns is None or now_ns - self.last_ns > self.timeout_ns:
+        last = self._last(now_ns)
+        if last is None or now_ns - last > self.timeout_ns:
             self.tripped = True
         return self.tripped
 

@@ -272,14 +272,16 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
         """
         Return when an input stamped stamp_ns, taken at now_ns, counts as arrived (watchdogs).
 
-        That is now_ns; under use_sim_time, the stamp if it is later.  The node's clock can be
-        behind the samples it takes: its /clock has its own DDS reader, matched on its own
-        (the first samples of a lockstep run can come before the node's first /clock).  A
-        sample stamped s shows that simulated time has reached s, so the input is fresh as
-        of s, and the watchdog does not trip when the clock then catches up.
+        That is now_ns; under use_sim_time, the stamp if it is later, by at most
+        InputWatchdog.AHEAD_NS.  The node's clock can be behind the samples it takes: its
+        /clock has its own DDS reader, matched on its own (the first samples of a lockstep run
+        can come before the node's first /clock).  A sample stamped s shows that simulated time
+        has reached s, so the input is fresh as of s, and the watchdog does not trip when the
+        clock then catches up; the bound keeps a stray sample stamped far ahead from blinding
+        the watchdog.
         """
         if self.sim_time and stamp_ns > now_ns:
-            return stamp_ns
+            return min(stamp_ns, now_ns + InputWatchdog.AHEAD_NS)
         return now_ns
 
     def simulated_time_went_back(self, stamp_ns, last_stamp_ns):

@@ -17,6 +17,31 @@ def test_input_is_stale_before_the_first_arrival_and_after_the_timeout():
     assert not watchdog.is_stale(63 * MS)
 
 
+def test_an_arrival_ahead_of_the_clock_is_fresh_until_the_clock_passes_it_by_the_timeout():
+    # Under simulated time a sample's stamp can be ahead of the node's clock (its /clock
+    # still on the way): the age is then 0, not negative, and counts from the stamp.
+    watchdog = InputWatchdog(0.05)
+    watchdog.arrived(200 * MS)
+    assert watchdog.age(0) == 0.0 and not watchdog.is_stale(0)
+    assert not watchdog.is_stale(250 * MS)
+    assert watchdog.is_stale(251 * MS)
+
+
+def test_a_clock_gone_back_behind_the_last_arrival_restarts_the_age():
+    # A lockstep plant restarted (simulated time from 10 s back to 2 ms), a stepped system
+    # clock: without the restart the watchdog would stay blind until the clock got back to
+    # 10 s.  Within AHEAD_NS of the last arrival the clock is only behind the samples.
+    watchdog = InputWatchdog(0.05)
+    watchdog.arrived(10_000 * MS)
+    assert not watchdog.is_stale(2 * MS)  # gone back: the age counts from 2 ms
+    assert watchdog.age(30 * MS) == 0.028
+    assert not watchdog.is_stale(52 * MS)
+    assert watchdog.is_stale(53 * MS)  # the input really is silent since
+    watchdog.arrived(2_000 * MS)
+    assert not watchdog.is_stale(2_000 * MS - InputWatchdog.AHEAD_NS)  # behind, not gone back
+    assert watchdog.age(2_000 * MS - InputWatchdog.AHEAD_NS) == 0.0
+
+
 def test_call_lateness_is_the_largest_delay_beyond_the_period_since_the_last_take():
     lateness = CallLateness(0.01)
     for now in (0, 10 * MS, 20 * MS, 30 * MS):

@@ -321,6 +321,25 @@ def test_a_clock_behind_the_samples_trips_no_watchdog_when_it_catches_up(make_no
     assert efforts.sent[-1][3] and forces.sent[-1][3]
 
 
+def test_a_sample_stamped_far_ahead_blinds_no_watchdog_for_longer_than_a_second(make_node):
+    """Under use_sim_time an arrival counts at its stamp, but at most 1 s ahead of the clock."""
+    from dualjoint_ros.core.signals import JointReading
+    from dualjoint_ros.nodes.joint_controller import JointControllerNode
+    from msg_adapters import joint_reading_to_msg
+    controller = make_node(JointControllerNode, use_sim_time=True)
+    efforts = Recorder(controller.publisher)
+    clock = [5_000_000_000]
+    controller.now_ns = lambda: clock[0]
+    stray = clock[0] + 1_000_000_000_000  # 1000 s ahead, then silence
+    controller.on_state(joint_reading_to_msg(JointReading(0.6, 0.0, 0.0), stray))
+    clock[0] += 1_050_000_000  # input_timeout after the bound
+    controller.on_watchdog()
+    assert efforts.sent == []
+    clock[0] += 1_000_000
+    controller.on_watchdog()
+    assert efforts.sent[-1][3]  # the safe output
+
+
 def test_allocator_compares_no_forces_while_the_plant_holds_on_its_safe_output(make_node):
     # In the safe state the plant holds with its valves centred: the measured forces are the
     # oil columns' answer to the motion, not a commanded force, and must not latch a failure.
