@@ -3,8 +3,8 @@
   Fast DDS participant profile for a quick rejoin after a node restarts (issue 11, item 3).
 
   Loaded by every process that has FASTRTPS_DEFAULT_PROFILES_FILE pointing at this file
-  (scripts/start_system.sh and scripts/demo set it; a stock Jazzy user exports it, see
-  docs/performance.md).  Only the discovery timing differs from the Fast DDS 2.14 defaults
+  (scripts/start_system.sh, scripts/demo and the fault suite's nodes set it; a stock Jazzy
+  user exports it, see docs/performance.md).  Only the discovery timing differs from the Fast DDS 2.14 defaults
   (in brackets); transports, QoS and ROS_AUTOMATIC_DISCOVERY_RANGE are left to rmw_fastrtps:
   - a new participant announces itself 20 times, 50 ms apart [5 times, 100 ms apart], so a
     node started on a loaded machine is heard by the others at once;

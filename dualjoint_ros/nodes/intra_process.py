@@ -13,11 +13,11 @@ sends over DDS only while it is matched with more subscriptions than the process
 topic (a ``ros2 topic echo``, the recorder, a node started separately); every loop topic is
 volatile, so a subscriber that joins later misses nothing it would have had.  The matched
 count is read from DDS at most every RECOUNT_PERIOD_NS (an rcl call of about 2 us, against
-six publishes per cycle of a composed lockstep run; matched_count): a subscriber outside gets
-every sample from at most 10 ms after it matched.  What DDS then also delivers to the process's own
-subscriptions (its own message, back) is recognised by its stamp (``header.stamp``, or a
-/clock message's ``clock``) and dropped; messages from publishers in other processes pass as
-before.  The ROS graph is the same as without it: every node,
+six publishes per cycle of a composed lockstep run; matched_count): a subscriber outside
+gets every sample from at most 10 ms after it matched.  What DDS then also delivers to the
+process's own subscriptions (its own message, back) is recognised by its stamp
+(``header.stamp``, or a /clock message's ``clock``) and dropped; messages from publishers in
+other processes pass as before.  The ROS graph is the same as without it: every node,
 publisher and subscription exists in DDS.
 
 Every subscription of a node of the process takes part (DualJointNode.create_subscription),

@@ -14,11 +14,8 @@ import time
 from fault_support import (
     GEOMETRY,
     last_reports,
-    MIN_MOMENT_ARM,
     now_ns,
     SAMPLE_PERIOD_NS,
-    STALL_GAP_NS,
-    STALL_SETTLE_NS,
     stamp,
 )
 from ros_helpers import wait_until
@@ -26,6 +23,10 @@ from ros_helpers import wait_until
 from dualjoint_ros.core.reference_track import ReferenceTimeline
 from dualjoint_ros.core.sensing import velocity_from_length_rates
 from msg_adapters import reference_from_msg, VALVES_CENTRED
+
+MIN_MOMENT_ARM = 1e-3  # m/rad, as in the fusion node
+STALL_GAP_NS = 15_000_000  # a loop gap longer than 7 sample periods is a stall of the machine
+STALL_SETTLE_NS = 300_000_000  # about one closed-loop time constant (crossover 15 rad/s) x 4
 
 
 def in_window(msgs, start_ns, end_ns=None):

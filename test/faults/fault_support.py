@@ -42,9 +42,6 @@ SAMPLE_PERIOD_NS = 2_000_000  # the plant samples at 500 Hz
 WATCHDOG_PERIOD_NS = 10_000_000  # controller and allocator check their inputs every 10 ms
 DIAGNOSTICS_PERIOD_S = 1.0
 GEOMETRY = Geometry()  # the default geometry of config/dualjoint.yaml
-MIN_MOMENT_ARM = 1e-3  # m/rad, as in the fusion node
-STALL_GAP_NS = 15_000_000  # a loop gap longer than 7 sample periods is a stall of the machine
-STALL_SETTLE_NS = 300_000_000  # about one closed-loop time constant (crossover 15 rad/s) x 4
 # The task of every live test: a sine of 0.2 rad at 0.5 Hz about 0.785 rad.
 SINE = {'profile': 'sine', 'offset': 0.785, 'amplitude': 0.2, 'frequency_hz': 0.5}
 LEVELS = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
@@ -267,7 +264,7 @@ class System:
         self.namespace = f'/f{os.getpid()}_{next(_NAMESPACES)}'
         self.lockstep = lockstep
         self.processes = Processes(domain_id, self.tmp_dir)
-        self.processes.env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(DISCOVERY_PROFILE)
+        self.processes.env.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(DISCOVERY_PROFILE))
         self.nodes = {}
         self.probe = None
         self._restarts = 0

@@ -11,10 +11,10 @@ cleared.  What is measured, sample by sample, from the recordings:
   the true length (from joint/true_state) by more than 1e-4 m (10 sigma of the sensor noise)
   or is not a number;
 * detection: the first joint/state the fusion computed from the healthy sensor alone, which
-  its velocity shows exactly (see fault_support.fusion_modes); the count of plant samples from
+  its velocity shows exactly (see fault_analysis.fusion_modes); the count of plant samples from
   the first faulty one to it;
 * tracking on one sensor: reference - true angle over one period from detection, outside
-  machine stalls (fault_support.clean_errors), against the baseline measured before;
+  machine stalls (fault_analysis.clean_errors), against the baseline measured before;
 * recovery: plant samples from clearing the fault to the first joint/state fused from both
   sensors again: at least fault.recover_samples (hysteresis) and not much more.
 """
