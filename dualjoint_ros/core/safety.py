@@ -1,6 +1,10 @@
 """Input watchdog, lateness of periodic calls, and the lock of a loop input on one source."""
 
-__all__ = ['InputWatchdog', 'CallLateness', 'SourceLock']
+__all__ = ['AHEAD_NS', 'InputWatchdog', 'CallLateness', 'SourceLock']
+
+# No sample of the loop is stamped further ahead of a node's clock (ns): beyond it, a sample
+# is another source's (SourceLock); up to it, an arrival may be counted ahead (InputWatchdog).
+AHEAD_NS = 1_000_000_000
 
 
 class InputWatchdog:
@@ -14,7 +18,6 @@ class InputWatchdog:
     blind for longer than the timeout after such a jump.
     """
 
-    AHEAD_NS = 1_000_000_000
     __slots__ = ('last_ns', 'timeout_ns', 'tripped')
 
     def __init__(self, timeout):
@@ -35,7 +38,7 @@ class InputWatchdog:
     def _last(self, now_ns):
         """Return the last arrival, moved to now_ns if the clock has gone back behind it."""
         last = self.last_ns
-        if last is not None and now_ns < last - self.AHEAD_NS:
+        if last is not None and now_ns < last - AHEAD_NS:
             last = self.last_ns = now_ns
         return last
 
@@ -87,7 +90,6 @@ class SourceLock:
     plant), as is one after the clock went back.
     """
 
-    AHEAD_NS = 1_000_000_000
     __slots__ = ('last_stamp_ns', 'last_ns', 'ignored')
 
     def __init__(self):
@@ -98,7 +100,7 @@ class SourceLock:
 
     def admits(self, stamp_ns, now_ns, timeout_ns):
         """Return True when the sample stamped stamp_ns arriving at now_ns is the source's."""
-        if stamp_ns > now_ns + self.AHEAD_NS:
+        if stamp_ns > now_ns + AHEAD_NS:
             return False
         return (self.last_stamp_ns is None or stamp_ns >= self.last_stamp_ns
                 or not 0 <= now_ns - self.last_ns <= timeout_ns)

@@ -40,7 +40,7 @@ from rclpy.publisher import Publisher
 
 from dualjoint_ros.core.errors import ConfigurationError
 from dualjoint_ros.core.parameters import Param, ParameterError
-from dualjoint_ros.core.safety import CallLateness, InputWatchdog
+from dualjoint_ros.core.safety import AHEAD_NS, CallLateness, InputWatchdog
 from dualjoint_ros.nodes.guarded_io import GuardedIO
 from dualjoint_ros.nodes.node_diagnostics import NodeDiagnostics
 from dualjoint_ros.nodes.node_parameters import NodeParameters
@@ -273,7 +273,7 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
         Return when an input stamped stamp_ns, taken at now_ns, counts as arrived (watchdogs).
 
         That is now_ns; under use_sim_time, the stamp if it is later, by at most
-        InputWatchdog.AHEAD_NS.  The node's clock can be behind the samples it takes: its
+        AHEAD_NS (1 s).  The node's clock can be behind the samples it takes: its
         /clock has its own DDS reader, matched on its own (the first samples of a lockstep run
         can come before the node's first /clock).  A sample stamped s shows that simulated time
         has reached s, so the input is fresh as of s, and the watchdog does not trip when the
@@ -281,7 +281,7 @@ class DualJointNode(NodeParameters, NodeDiagnostics, GuardedIO, LifecycleNode):
         the watchdog.
         """
         if self.sim_time and stamp_ns > now_ns:
-            return min(stamp_ns, now_ns + InputWatchdog.AHEAD_NS)
+            return min(stamp_ns, now_ns + AHEAD_NS)
         return now_ns
 
     def simulated_time_went_back(self, stamp_ns, last_stamp_ns):

@@ -1,6 +1,6 @@
 """The input watchdog and the lateness of the watchdog's own periodic call."""
 
-from dualjoint_ros.core.safety import CallLateness, InputWatchdog, SourceLock
+from dualjoint_ros.core.safety import AHEAD_NS, CallLateness, InputWatchdog, SourceLock
 
 MS = 1_000_000
 
@@ -38,8 +38,8 @@ def test_a_clock_gone_back_behind_the_last_arrival_restarts_the_age():
     assert not watchdog.is_stale(52 * MS)
     assert watchdog.is_stale(53 * MS)  # the input really is silent since
     watchdog.arrived(2_000 * MS)
-    assert not watchdog.is_stale(2_000 * MS - InputWatchdog.AHEAD_NS)  # behind, not gone back
-    assert watchdog.age(2_000 * MS - InputWatchdog.AHEAD_NS) == 0.0
+    assert not watchdog.is_stale(2_000 * MS - AHEAD_NS)  # behind, not gone back
+    assert watchdog.age(2_000 * MS - AHEAD_NS) == 0.0
 
 
 def test_call_lateness_is_the_largest_delay_beyond_the_period_since_the_last_take():
@@ -75,6 +75,6 @@ def test_source_lock_keeps_to_later_stamps_until_its_source_falls_silent():
     assert not lock.admits(0, 2_000_000 + timeout, timeout)  # silent for exactly the timeout
     assert lock.admits(0, 2_000_001 + timeout, timeout)  # silent for longer: a new source
     assert lock.admits(0, 1_999_999, timeout)  # the clock went back
-    ahead = 2_000_001 + timeout + SourceLock.AHEAD_NS
+    ahead = 2_000_001 + timeout + AHEAD_NS
     assert not lock.admits(ahead + 1, 2_000_001 + timeout, timeout)  # stamped too far ahead
     assert lock.admits(ahead, 2_000_001 + timeout, timeout)
