@@ -20,6 +20,7 @@ from rclpy.serialization import deserialize_message
 from ros_helpers import next_domain_id, Probe, Processes, wait_until
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+import yaml
 
 from dualjoint_ros.core.closed_loop import simulate
 from dualjoint_ros.core.trajectory import ReferenceProfile
@@ -335,27 +336,44 @@ def _lockstep_run(tmp_path, label, composed=False):
     probe records the serialized samples and reads them afterwards; a loaded machine that
     stands the probe still gets the samples it missed resent from the lockstep plant's
     history (qos.LOCKSTEP_SAMPLE_HISTORY; with 10 kept, 92 of 2000 were seen once in CI),
-    and the probe's reader keeps what it has not taken yet (LOCKSTEP_RECORD_QOS).
+    and the probe's reader keeps what it has not taken yet (LOCKSTEP_RECORD_QOS).  The run
+    has a namespace of its own, /clock included (as the fault suite's systems): another
+    test run that draws the same ROS_DOMAIN_ID cannot move its clocks or mix its samples in.
     """
     domain = next_domain_id()
+    namespace = f'/t{os.getpid()}_{label}'
     processes = Processes(domain, tmp_path)
     probe = Probe(domain)
     try:
-        truth = probe.collect(JointState, 'joint/true_state', LOCKSTEP_RECORD_QOS, raw=True)
-        settings = tmp_path / f'{label}_sine.yaml'
-        settings.write_text('reference_generator:\n  ros__parameters:\n    profile: sine\n'
-                            'hydraulic_plant:\n  ros__parameters:\n    autostart: false\n')
-        params = ('--params-file', CONFIG, '--params-file', str(ROOT / 'config' / 'lockstep.yaml'),
-                  '--params-file', str(settings))
+        truth = probe.collect(JointState, f'{namespace}/joint/true_state', LOCKSTEP_RECORD_QOS,
+                              raw=True)
+        # A params file's node keys name nodes in the root namespace: this run's file names
+        # them in its own (the defaults, lockstep.yaml, then the run's settings).
+        sections = {}
+        settings = {'reference_generator': {'profile': 'sine'},
+                    'hydraulic_plant': {'autostart': False}}
+        for source in (yaml.safe_load(Path(CONFIG).read_text()),
+                       yaml.safe_load((ROOT / 'config' / 'lockstep.yaml').read_text()),
+                       {key: {'ros__parameters': values} for key, values in settings.items()}):
+            for key, values in source.items():
+                key = key if key.startswith('/') else f'{namespace}/{key}'
+                sections.setdefault(key, {'ros__parameters': {}})['ros__parameters'].update(
+                    values['ros__parameters'])
+        params_file = tmp_path / f'{label}_sine.yaml'
+        params_file.write_text(yaml.safe_dump(sections))
+        args = ('--params-file', str(params_file), '-r', f'__ns:={namespace}',
+                '-r', f'/clock:={namespace}/clock')
         for name in ('system',) if composed else NODES:
-            processes.start(name, *params, label=f'{label}_{name}')
+            processes.start(name, *args, label=f'{label}_{name}')
+        plant = f'{namespace}/hydraulic_plant'
         client = LifecycleClient(probe.node, spin=time.sleep, timeout=30.0)
-        states = client.wait_for_state(['/hydraulic_plant'], 'unconfigured', 60)
-        assert states == {'/hydraulic_plant': 'unconfigured'}, states
-        assert client.change_state('/hydraulic_plant', 'configure')
-        assert wait_until(lambda: probe.node.count_publishers('/joint/true_state') > 0, 30)
+        states = client.wait_for_state([plant], 'unconfigured', 60)
+        assert states == {plant: 'unconfigured'}, states
+        assert client.change_state(plant, 'configure')
+        assert wait_until(lambda: probe.node.count_publishers(f'{namespace}/joint/true_state')
+                          > 0, 30)
         time.sleep(0.5)  # the match, seen from the plant's side too
-        assert client.change_state('/hydraulic_plant', 'activate')
+        assert client.change_state(plant, 'activate')
 
         def last_stamp():
             return stamp_to_ns(deserialize_message(truth[-1], JointState).header.stamp)
