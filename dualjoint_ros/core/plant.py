@@ -387,10 +387,14 @@ class JointPlant:
         disturbed = disturbance.kind != 'none'
         sin, cos, sqrt, tanh = math.sin, math.cos, math.sqrt, math.tanh
 
+        def moment_arms(angle):
+            """Return (j_1, j_2) (m/rad) at angle (eqs. 5, 7; Geometry.jacobian, unchecked)."""
+            return (lr * sin(angle) / sqrt(base - two_lr * cos(angle)),
+                    -lr * sin(psi - angle) / sqrt(base - two_lr * cos(psi - angle)))
+
         def acceleration(gamma, gamma_dot, force_1, force_2):
             """Return gamma'' (rad/s^2) from the actuators' J^T f, friction and end stops."""
-            j_1 = lr * sin(gamma) / sqrt(base - two_lr * cos(gamma))
-            j_2 = -lr * sin(psi - gamma) / sqrt(base - two_lr * cos(psi - gamma))
+            j_1, j_2 = moment_arms(gamma)
             torque = j_1 * force_1 + j_2 * force_2 - viscous * gamma_dot
             if coulomb:
                 torque -= coulomb * tanh(gamma_dot * inv_v_eps)
@@ -417,11 +421,10 @@ class JointPlant:
             half = gamma_dot + half_h * accel + push
             middle = gamma + half_h * half
             gamma += h * half
+            j_1, j_2 = moment_arms(middle)
             if active_1:
-                j_1 = lr * sin(middle) / sqrt(base - two_lr * cos(middle))
                 force_1 = advance_1(command_1, j_1 * half, h, valves_centred)
             if active_2:
-                j_2 = -lr * sin(psi - middle) / sqrt(base - two_lr * cos(psi - middle))
                 force_2 = advance_2(command_2, j_2 * half, h, valves_centred)
             accel = acceleration(gamma, half, force_1, force_2)
             gamma_dot = half + half_h * accel + push
