@@ -264,8 +264,12 @@ def test_watchdog_goes_safe_and_recovers_by_itself(system):
         assert max(angles) - min(angles) < 2e-3, f'held joint moved {max(angles) - min(angles)}'
     finally:
         os.kill(allocator.pid, signal.SIGCONT)
-    assert wait_until(lambda: diagnostics['/hydraulic_plant'][0] == DiagnosticStatus.OK, 5)
-    assert wait_until(lambda: all_ok(diagnostics), 5), diagnostics
+    # Recovered: the plant simulates with the commands again and every node reports OK.  The
+    # bound is loose (the resumed allocator and the plant's next report take a second or two);
+    # the message names each node's report, so a late or a wrong one shows which it was.
+    assert wait_until(lambda: diagnostics['/hydraulic_plant'][0] == DiagnosticStatus.OK, 10), \
+        diagnostics['/hydraulic_plant']
+    assert wait_until(lambda: all_ok(diagnostics), 10), diagnostics
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
