@@ -8,6 +8,10 @@ prints progress, then prints and writes a summary: RMS and max tracking error, s
 achieved loop rate, latency and deadline hits.  Beside the summary it writes samples.csv and
 per_second.csv (time from the first sample) and demo.png (see demo_plot), and prints the
 figure's path.  Used by the main job (scripts/demo).
+
+It takes what has arrived every BATCH_PERIOD (20 ms) rather than waking for each message, so
+that watching costs the loop little CPU: the samples queue in its readers meanwhile
+(RECORD_QOS keeps 100) and are handled in arrival order.
 """
 
 import argparse
@@ -17,16 +21,16 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.metrics import tracking_summary
 from dualjoint_ros.core.reference_track import ReferenceTrack
-from dualjoint_ros.nodes.qos import LOOP_QOS
 from dualjoint_ros.tools.demo_plot import (
     from_first_sample,
     plot_demo,
@@ -44,6 +48,10 @@ from msg_adapters import (
 
 NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
          'reference_generator')
+BATCH_PERIOD = 0.02  # s between two takes of what has arrived
+RECORD_QOS = QoSProfile(  # holds far more than a batch period's samples (10 at 500 Hz)
+    history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE)
 
 
 class LoopMonitor(Node):
@@ -58,14 +66,17 @@ class LoopMonitor(Node):
         self.per_second = []
         self.force = (0.0, 0.0)
         self.diagnostics = {}
-        self.create_subscription(JointState, 'joint/true_state', self.on_truth, LOOP_QOS)
-        self.create_subscription(JointTrajectory, 'joint/reference', self.on_reference, LOOP_QOS)
+        self.taken = 0  # messages handled, of any topic
+        self.create_subscription(JointState, 'joint/true_state', self.on_truth, RECORD_QOS)
         self.create_subscription(
-            JointState, 'actuators/force_command', self.on_force, LOOP_QOS)
+            JointTrajectory, 'joint/reference', self.on_reference, RECORD_QOS)
+        self.create_subscription(
+            JointState, 'actuators/force_command', self.on_force, RECORD_QOS)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diagnostics, 50)
 
     def on_reference(self, msg):
         """Follow the trajectory as the controller does."""
+        self.taken += 1
         try:
             self.reference.accept(reference_from_msg(msg), time.time_ns())
         except MessageError:
@@ -73,6 +84,7 @@ class LoopMonitor(Node):
 
     def on_force(self, msg):
         """Keep the latest force command."""
+        self.taken += 1
         try:
             command = force_command_from_msg(msg)
         except MessageError:
@@ -81,6 +93,7 @@ class LoopMonitor(Node):
 
     def on_truth(self, msg):
         """Record one true sample against the reference at its stamp."""
+        self.taken += 1
         try:
             stamp = stamp_to_ns(msg.header.stamp)
             truth = joint_reading_from_msg(msg)
@@ -101,6 +114,7 @@ class LoopMonitor(Node):
 
     def on_diagnostics(self, msg):
         """Keep the latest key/values of every node, and the plant's timing while recording."""
+        self.taken += 1
         for status in msg.status:
             self.diagnostics[status.name] = (status.level, status.message,
                                              {kv.key: kv.value for kv in status.values})
@@ -119,10 +133,21 @@ def _timing_row(stamp, values):
         return None
 
 
-def _spin_for(executor, seconds, until=None):
+def _take_arrived(executor, monitor):
+    """Handle every message that has arrived, in arrival order, without waiting for more."""
+    while True:
+        before = monitor.taken
+        executor.spin_once(timeout_sec=0.0)
+        if monitor.taken == before:
+            return
+
+
+def _spin_for(executor, monitor, seconds, until=None):
+    """Take what arrived every BATCH_PERIOD for seconds, or until until() is true."""
     end = time.monotonic() + seconds
     while time.monotonic() < end and rclpy.ok():
-        executor.spin_once(timeout_sec=0.05)
+        time.sleep(BATCH_PERIOD)
+        _take_arrived(executor, monitor)
         if until is not None and until():
             return True
     return until is None
@@ -184,11 +209,11 @@ def main(argv=None):
     args, ros_args = parser.parse_known_args(argv)
     rclpy.init(args=ros_args)
     monitor = LoopMonitor()
-    executor = SingleThreadedExecutor()
+    executor = EventsExecutor()
     executor.add_node(monitor)
     try:
         print('waiting for the loop to close ...', flush=True)
-        if not _spin_for(executor, args.wait, monitor.all_nodes_ok):
+        if not _spin_for(executor, monitor, args.wait, monitor.all_nodes_ok):
             states = {name: level for name, (level, _, _) in monitor.diagnostics.items()}
             print(f'the loop did not close within {args.wait} s; diagnostics levels: {states}',
                   file=sys.stderr)
@@ -198,7 +223,7 @@ def main(argv=None):
             print(f'reference profile set to {args.profile!r}', flush=True)
         monitor.recording = True
         for second in range(int(round(args.duration))):
-            _spin_for(executor, 1.0)
+            _spin_for(executor, monitor, 1.0)
             if monitor.rows:
                 _, desired, gamma, error, f_1, f_2 = monitor.rows[-1]
                 print(f'  t={second + 1:3d} s  gamma_des={desired:+.4f}  gamma={gamma:+.4f} '
