@@ -246,19 +246,26 @@ def test_watchdog_goes_safe_and_recovers_by_itself(system):
                           5), diagnostics['/hydraulic_plant']
         # Valves centred: from input_timeout (50 ms) after the commands stopped the plant holds
         # the joint where it stood (samples marked valves_centred), not a zero force that
-        # would leave it free.  Judged on the samples stamped 0.2-0.4 s after the stop, once
-        # the probe has them; the one exception is a sample just after the plant itself
-        # stood still for longer than input_timeout (it simulates that catch-up with the
-        # command it had: it could not have received any meanwhile).
-        window = (stopped + 200_000_000, stopped + 400_000_000)
-        assert wait_until(lambda: truth and stamp_to_ns(truth[-1].header.stamp) >= window[1],
-                          10), 'the probe never received the samples after the stop'
-        samples = [msg for msg in list(truth)
-                   if stopped <= stamp_to_ns(msg.header.stamp) <= window[1]]
-        stamps = [stamp_to_ns(msg.header.stamp) for msg in samples]
-        judged = [msg for index, msg in enumerate(samples) if stamps[index] >= window[0]
-                  and stamps[index] - stamps[index - 1] <= 50_000_000]
-        assert len(judged) > 10, len(judged)
+        # would leave it free.  Judged on the first JUDGED samples stamped 0.2 s or more after
+        # the stop.  The plant itself can stand still meanwhile: its publish waits while the
+        # stopped allocator's shared-memory port is full (docs/safety.md), so those samples
+        # may come late.  The one exception is a sample just after the plant stood still for
+        # longer than input_timeout (it simulates that catch-up with the command it had: it
+        # could not have received any meanwhile).
+        start, judged_count = stopped + 200_000_000, 100
+
+        def since_stop():
+            samples = [msg for msg in list(truth) if stamp_to_ns(msg.header.stamp) >= stopped]
+            return samples, [stamp_to_ns(msg.header.stamp) for msg in samples]
+
+        assert wait_until(lambda: sum(s >= start for s in since_stop()[1]) > judged_count, 10), \
+            'the probe never received the samples after the stop'
+        samples, stamps = since_stop()
+        judged = [msg for index, msg in enumerate(samples) if index > 0
+                  and stamps[index] >= start
+                  and stamps[index] - stamps[index - 1] <= 50_000_000][:judged_count]
+        stalls = [(b - a) * 1e-6 for a, b in zip(stamps, stamps[1:]) if b - a > 50_000_000]
+        assert len(judged) > 10, f'{len(judged)} samples judged; plant stalls {stalls} ms'
         assert all(is_valves_centred(msg) for msg in judged), [m.header.frame_id for m in judged]
         angles = [joint_reading_from_msg(msg).gamma for msg in judged]
         assert max(angles) - min(angles) < 2e-3, f'held joint moved {max(angles) - min(angles)}'
