@@ -246,12 +246,12 @@ def test_watchdog_goes_safe_and_recovers_by_itself(system):
                           5), diagnostics['/hydraulic_plant']
         # Valves centred: from input_timeout (50 ms) after the commands stopped the plant holds
         # the joint where it stood (samples marked valves_centred), not a zero force that
-        # would leave it free.  Judged on the first JUDGED samples stamped 0.2 s or more after
-        # the stop.  The plant itself can stand still meanwhile: its publish waits while the
-        # stopped allocator's shared-memory port is full (docs/safety.md), so those samples
-        # may come late.  The one exception is a sample just after the plant stood still for
-        # longer than input_timeout (it simulates that catch-up with the command it had: it
-        # could not have received any meanwhile).
+        # would leave it free.  Judged on the first judged_count (100) samples stamped 0.2 s or
+        # more after the stop.  The plant itself can stand still meanwhile: its publish waits
+        # while the stopped allocator's shared-memory port is full (docs/safety.md), so those
+        # samples may come late.  The one exception is a sample just after the plant stood
+        # still for longer than input_timeout (it simulates that catch-up with the command it
+        # had: it could not have received any meanwhile).
         start, judged_count = stopped + 200_000_000, 100
 
         def since_stop():

@@ -16,6 +16,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from ros_helpers import executable, wait_until
 from sensor_msgs.msg import JointState
 
+from dualjoint_ros.tools.monitor import NODES
 from msg_adapters import stamp_to_ns
 
 pytestmark = pytest.mark.ros
@@ -23,8 +24,6 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ('--params-file', str(ROOT / 'config' / 'dualjoint.yaml'),
            '--params-file', str(ROOT / 'config' / 'demo.yaml'))  # as scripts/demo starts them
-NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
-         'reference_generator')
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
                        reliability=ReliabilityPolicy.RELIABLE)
 MATCH_S = 2e-6  # a row's time (float s from the first row) against a stamp
