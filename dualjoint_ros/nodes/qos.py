@@ -10,13 +10,15 @@ newer one is answered with its own (old) stamp, which the plant ignores.  A lock
 keeps LOCKSTEP_SAMPLE_HISTORY samples instead: its loop outruns real time, and a reader outside
 it (a recorder, a test's probe) that the machine stood still for seconds gets what it missed
 resent (a recorder stopped 3 s into a composed lockstep run: 1011 of 2001 samples with 10 kept,
-2001 with 5000).
+2001 with 5000).  A tool that records loop topics (the monitor, rejoin) reads them with
+RECORD_QOS: it keeps the last 1000 (2 s at 500 Hz), so a reader that takes in batches or that
+the machine stalls loses nothing it has received.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ['CLOCK_QOS', 'DIAGNOSTICS_QOS', 'LOCKSTEP_SAMPLE_HISTORY', 'LOCKSTEP_SAMPLE_QOS',
-           'LOOP_QOS', 'SAMPLE_HISTORY', 'SAMPLE_QOS']
+           'LOOP_QOS', 'RECORD_QOS', 'SAMPLE_HISTORY', 'SAMPLE_QOS']
 
 LOOP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -29,5 +31,8 @@ LOCKSTEP_SAMPLE_HISTORY = 5000  # 10 s of simulated time at 500 Hz
 LOCKSTEP_SAMPLE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_SAMPLE_HISTORY,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+RECORD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS_QOS = 10
 CLOCK_QOS = 10

@@ -11,7 +11,7 @@ figure's path.  Used by the main job (scripts/demo).
 
 It takes what has arrived every BATCH_PERIOD (20 ms) rather than waking for each message, so
 that watching costs the loop little CPU: the samples queue in its readers meanwhile
-(RECORD_QOS keeps 1000, 2 s at 500 Hz, for a monitor the machine stalls) and are handled in
+(RECORD_QOS keeps 1000, 2 s at 500 Hz, far more than a batch period's 10) and are handled in
 arrival order.  A sample can still be missed when the reader loses it in transport and the
 plant no longer holds it for resending (it keeps 10); the summary is then over the rest.
 """
@@ -27,12 +27,12 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.core.metrics import tracking_summary
 from dualjoint_ros.core.reference_track import ReferenceTrack
+from dualjoint_ros.nodes.qos import RECORD_QOS
 from dualjoint_ros.tools.demo_plot import (
     from_first_sample,
     plot_demo,
@@ -51,9 +51,6 @@ from msg_adapters import (
 NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
          'reference_generator')
 BATCH_PERIOD = 0.02  # s between two takes of what has arrived
-RECORD_QOS = QoSProfile(  # far more than a batch period's samples (10 at 500 Hz)
-    history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE)
 
 
 class LoopMonitor(Node):

@@ -37,10 +37,10 @@ import time
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from dualjoint_ros.core.metrics import percentile
+from dualjoint_ros.nodes.qos import RECORD_QOS
 from dualjoint_ros.tools.benchmark.figures import SYSTEM_NODES
 from dualjoint_ros.tools.benchmark.measurement import child_environment, executable
 from dualjoint_ros.tools.processes import ProcessGroup, wait_until, write_params_file
@@ -53,8 +53,6 @@ PROFILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 # holds), so the restart is seen on the plant's hold mark.
 LOOP_NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator')
 SINE = {'profile': 'sine', 'offset': 0.785, 'amplitude': 0.2, 'frequency_hz': 0.5}
-TRUTH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                       reliability=ReliabilityPolicy.RELIABLE)
 DEFAULT_DOMAIN_ID = 88
 
 
@@ -72,7 +70,7 @@ class TruthLog:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node('rejoin_probe', context=self.context,
                                       start_parameter_services=False)
-        self.node.create_subscription(JointState, 'joint/true_state', self._keep, TRUTH_QOS)
+        self.node.create_subscription(JointState, 'joint/true_state', self._keep, RECORD_QOS)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._running = True
