@@ -3,13 +3,16 @@
 import contextlib
 import itertools
 import os
+from pathlib import Path
 import signal
 import subprocess
 import time
 
 from ament_index_python.packages import get_package_prefix
+import yaml
 
-from dualjoint_ros.tools.processes import wait_until  # noqa: F401 - the tests' one poller
+from dualjoint_ros.tools.experiment_scenarios import NODES
+from dualjoint_ros.tools.processes import wait_until
 
 _DOMAINS = itertools.count()
 
@@ -156,3 +159,55 @@ class Probe:
         self.executor.shutdown()
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
+
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = str(ROOT / 'config' / 'dualjoint.yaml')
+
+
+def run_namespace(label):
+    """Return a namespace of this test process's own for the run labelled label."""
+    return f'/t{os.getpid()}_{label}'
+
+
+def start_lockstep_sine(processes, probe, label, composed=False, readers=1):
+    """
+    Start a lockstep sine run in the namespace run_namespace(label).
+
+    The defaults, config/lockstep.yaml and a sine reference, every node (the composed runner if
+    composed) in the run's namespace, /clock included: another test run that draws the same
+    ROS_DOMAIN_ID cannot move its clocks or mix its samples in.  The plant waits
+    unconfigured (autostart false) until the run's readers are there: configured, then
+    activated once `readers` subscriptions of joint/true_state and its publisher are
+    discovered, so they see the run from its first sample.
+    """
+    from dualjoint_ros.tools.lifecycle import LifecycleClient
+
+    namespace = run_namespace(label)
+    # A params file's node keys name nodes in the root namespace: this run's file names
+    # them in its own (the defaults, lockstep.yaml, then the run's settings).
+    sections = {}
+    settings = {'reference_generator': {'profile': 'sine'},
+                'hydraulic_plant': {'autostart': False}}
+    for source in (yaml.safe_load(Path(CONFIG).read_text()),
+                   yaml.safe_load((ROOT / 'config' / 'lockstep.yaml').read_text()),
+                   {key: {'ros__parameters': values} for key, values in settings.items()}):
+        for key, values in source.items():
+            key = key if key.startswith('/') else f'{namespace}/{key}'
+            sections.setdefault(key, {'ros__parameters': {}})['ros__parameters'].update(
+                values['ros__parameters'])
+    params_file = processes.log_dir / f'{label}_sine.yaml'
+    params_file.write_text(yaml.safe_dump(sections))
+    args = ('--params-file', str(params_file), '-r', f'__ns:={namespace}',
+            '-r', f'/clock:={namespace}/clock')
+    for name in ('system',) if composed else NODES:
+        processes.start(name, *args, label=f'{label}_{name}')
+    plant, truth = f'{namespace}/hydraulic_plant', f'{namespace}/joint/true_state'
+    client = LifecycleClient(probe.node, spin=time.sleep, timeout=30.0)
+    states = client.wait_for_state([plant], 'unconfigured', 60)
+    assert states == {plant: 'unconfigured'}, states
+    assert client.change_state(plant, 'configure')
+    assert wait_until(lambda: probe.node.count_publishers(truth) > 0
+                      and probe.node.count_subscribers(truth) >= readers, 30)
+    time.sleep(0.5)  # the matches, seen from the plant's side too
+    assert client.change_state(plant, 'activate')

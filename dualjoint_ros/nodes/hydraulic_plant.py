@@ -148,7 +148,8 @@ class HydraulicPlantNode(DualJointNode):
               'when the force command answering the latest sample has arrived (other nodes '
               'then need use_sim_time)', read_only=True),
         Param('lockstep_timeout', 5.0, 'Lockstep: wall time to wait for a force command '
-              'before advancing without it (counted and reported)', 's', low=0.01, high=600.0),
+              'before advancing without it, or for the readers of the samples to acknowledge '
+              'them (both counted and reported)', 's', low=0.01, high=600.0),
         INPUT_TIMEOUT,
     ) + FAULT_PARAMS
 

@@ -13,17 +13,24 @@ down against the reference.
 takes the next step as soon as the force command answering its latest sample arrives; it
 re-sends the first sample until the loop answers, and after ``lockstep_timeout`` s of wall time
 without an answer it advances without one (counted, logged: the run is then no longer
-deterministic).
+deterministic).  Its loop outruns real time, so every ACK_STEPS steps it also waits (wall time,
+at most ``lockstep_timeout`` s) until every reliable reader of its samples, in the loop or
+outside it (a recorder, a probe), has acknowledged them: the LOCKSTEP_SAMPLE_HISTORY samples it
+keeps then always hold every sample a reader has not had yet, however long the machine stood
+that reader still.  A reader that does not acknowledge in time (a stopped process) is counted
+and logged, and the plant goes on.
 """
 
+from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 
 from dualjoint_ros.nodes.guarded_io import LOG_THROTTLE
-from dualjoint_ros.nodes.qos import CLOCK_QOS
+from dualjoint_ros.nodes.qos import CLOCK_QOS, LOCKSTEP_SAMPLE_HISTORY
 from msg_adapters import clock_to_msg
 
-__all__ = ['LockstepStepping', 'RealTimeStepping']
+__all__ = ['ACK_STEPS', 'LockstepStepping', 'RealTimeStepping']
 
+ACK_STEPS = LOCKSTEP_SAMPLE_HISTORY // 2  # lockstep steps between waits for acknowledgements
 LOCKSTEP_CHECK_PERIOD = 0.1  # s (wall): re-send / timeout check while lockstep waits
 MAX_CATCH_UP = 0.25  # s: a longer stall (a debugger, a suspended process) is not replayed
 TICK_SLACK = 0.25  # periods: a tick at most this far ahead of the simulation publishes it as is
@@ -98,6 +105,8 @@ class LockstepStepping:
         self.sim_ns = 0
         self.started = False
         self.timeouts = 0
+        self.steps = 0
+        self.unacknowledged = 0  # waits for acknowledgements that timed out
         node.create_timer(LOCKSTEP_CHECK_PERIOD, self.on_check)
 
     def activate(self):
@@ -116,7 +125,22 @@ class LockstepStepping:
     def step(self, elapsed, stamp_ns):
         """Advance the simulation by elapsed s, publish the sample stamped stamp_ns."""
         self.node.advance(elapsed, self.node.now_ns())
+        self.steps += 1
+        if self.steps % ACK_STEPS == 0:
+            self.wait_for_readers()
         self.node.send_new_sample(stamp_ns)
+
+    def wait_for_readers(self):
+        """Wait until the reliable readers of the samples have acknowledged all sent so far."""
+        node = self.node
+        timeout = node.params['lockstep_timeout']
+        for publisher in (node.state_publisher, node.truth_publisher):
+            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(timeout * 1e9))):
+                self.unacknowledged += 1
+                node.get_logger().warning(
+                    f'lockstep: a reader of {publisher.topic_name} acknowledged no samples for '
+                    f'{timeout:.2f} s; going on (it loses what the history no longer holds)',
+                    throttle_duration_sec=LOG_THROTTLE)
 
     def on_check(self):
         """Re-send the first sample until the loop answers; report a stalled loop."""
@@ -145,3 +169,4 @@ class LockstepStepping:
     def report(self, values):
         """Add the lockstep timeouts to /diagnostics."""
         values['lockstep_timeouts'] = self.timeouts
+        values['lockstep_unacknowledged'] = self.unacknowledged

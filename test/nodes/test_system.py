@@ -17,22 +17,26 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import pytest
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from ros_helpers import next_domain_id, Probe, Processes, wait_until
+from ros_helpers import (
+    CONFIG,
+    next_domain_id,
+    NODES,
+    Probe,
+    Processes,
+    ROOT,
+    run_namespace,
+    start_lockstep_sine,
+    wait_until,
+)
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-import yaml
 
 from dualjoint_ros.core.closed_loop import simulate
 from dualjoint_ros.core.trajectory import ReferenceProfile
-from dualjoint_ros.tools.lifecycle import LifecycleClient
 from msg_adapters import is_valves_centred, joint_reading_from_msg, stamp_to_ns
 
 pytestmark = pytest.mark.ros
 
-ROOT = Path(__file__).resolve().parents[2]
-CONFIG = str(ROOT / 'config' / 'dualjoint.yaml')
-NODES = ('hydraulic_plant', 'sensor_fusion', 'joint_controller', 'force_allocator',
-         'reference_generator')
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                         reliability=ReliabilityPolicy.RELIABLE)
 # The lockstep run goes on past the window while the probe catches up: its reader keeps every
@@ -339,52 +343,21 @@ WINDOW = (4_000_000_000, 8_000_000_000)  # ns of simulated time compared between
 
 def _lockstep_run(tmp_path, label, composed=False):
     """
-    Return {stamp: true state} of a lockstep sine run, separate processes or composed.
+    Return ({stamp: true state} of a lockstep sine run, whether its plant logged a slow reader).
 
-    The plant waits unconfigured (autostart false) until the probe is there: configured, its
-    truth publisher discovered, then activated, so the probe sees the run from its start (a
-    composed lockstep loop runs 4 s of simulated time before a probe would discover it).  The
-    probe records the serialized samples and reads them afterwards; a loaded machine that
-    stands the probe still gets the samples it missed resent from the lockstep plant's
-    history (qos.LOCKSTEP_SAMPLE_HISTORY; with 10 kept, 92 of 2000 were seen once in CI),
-    and the probe's reader keeps what it has not taken yet (LOCKSTEP_RECORD_QOS).  The run
-    has a namespace of its own, /clock included (as the fault suite's systems): another
-    test run that draws the same ROS_DOMAIN_ID cannot move its clocks or mix its samples in.
+    The probe is there from the run's first sample (start_lockstep_sine).  It records the
+    serialized samples and reads them afterwards; a loaded machine that stands the probe still
+    gets the samples it missed resent: the lockstep plant keeps LOCKSTEP_SAMPLE_HISTORY and
+    waits for its readers' acknowledgements every half of that, and the probe's reader keeps
+    what it has not taken yet (LOCKSTEP_RECORD_QOS).
     """
     domain = next_domain_id()
-    namespace = f'/t{os.getpid()}_{label}'
     processes = Processes(domain, tmp_path)
     probe = Probe(domain)
     try:
-        truth = probe.collect(JointState, f'{namespace}/joint/true_state', LOCKSTEP_RECORD_QOS,
-                              raw=True)
-        # A params file's node keys name nodes in the root namespace: this run's file names
-        # them in its own (the defaults, lockstep.yaml, then the run's settings).
-        sections = {}
-        settings = {'reference_generator': {'profile': 'sine'},
-                    'hydraulic_plant': {'autostart': False}}
-        for source in (yaml.safe_load(Path(CONFIG).read_text()),
-                       yaml.safe_load((ROOT / 'config' / 'lockstep.yaml').read_text()),
-                       {key: {'ros__parameters': values} for key, values in settings.items()}):
-            for key, values in source.items():
-                key = key if key.startswith('/') else f'{namespace}/{key}'
-                sections.setdefault(key, {'ros__parameters': {}})['ros__parameters'].update(
-                    values['ros__parameters'])
-        params_file = tmp_path / f'{label}_sine.yaml'
-        params_file.write_text(yaml.safe_dump(sections))
-        args = ('--params-file', str(params_file), '-r', f'__ns:={namespace}',
-                '-r', f'/clock:={namespace}/clock')
-        for name in ('system',) if composed else NODES:
-            processes.start(name, *args, label=f'{label}_{name}')
-        plant = f'{namespace}/hydraulic_plant'
-        client = LifecycleClient(probe.node, spin=time.sleep, timeout=30.0)
-        states = client.wait_for_state([plant], 'unconfigured', 60)
-        assert states == {plant: 'unconfigured'}, states
-        assert client.change_state(plant, 'configure')
-        assert wait_until(lambda: probe.node.count_publishers(f'{namespace}/joint/true_state')
-                          > 0, 30)
-        time.sleep(0.5)  # the match, seen from the plant's side too
-        assert client.change_state(plant, 'activate')
+        truth = probe.collect(JointState, f'{run_namespace(label)}/joint/true_state',
+                              LOCKSTEP_RECORD_QOS, raw=True)
+        start_lockstep_sine(processes, probe, label, composed)
 
         def last_stamp():
             return stamp_to_ns(deserialize_message(truth[-1], JointState).header.stamp)
@@ -393,8 +366,10 @@ def _lockstep_run(tmp_path, label, composed=False):
         for data in list(truth):
             msg = deserialize_message(data, JointState)
             samples[stamp_to_ns(msg.header.stamp)] = tuple(msg.position) + tuple(msg.velocity)
-        return {stamp: value for stamp, value in samples.items()
-                if WINDOW[0] <= stamp <= WINDOW[1]}
+        plant_log = tmp_path / f'{label}_{"system" if composed else "hydraulic_plant"}.log'
+        return ({stamp: value for stamp, value in samples.items()
+                 if WINDOW[0] <= stamp <= WINDOW[1]},
+                'acknowledged no samples' in plant_log.read_text())
     finally:
         probe.close()
         processes.stop_all()
@@ -415,17 +390,31 @@ def test_lockstep_runs_repeat_sample_for_sample_in_both_layouts_and_track_the_si
                 enumerate(zip(chained.gamma, chained.gamma_dot))}
     runs = {'separate': _lockstep_run(tmp_path, 'separate'),
             'composed': _lockstep_run(tmp_path, 'composed', composed=True)}
-    for layout, run in runs.items():
-        assert len(run) > 1800, f'{layout}: only {len(run)} of 2000 samples received'
+    expected = (WINDOW[1] - WINDOW[0]) // period + 1
+    for layout, (run, probe_stalled) in runs.items():
+        # Every sample reaches the probe, unless the machine stood it still for longer than
+        # the plant waits for acknowledgements (lockstep_timeout), which the plant logs.
+        assert len(run) == expected or probe_stalled and len(run) > expected // 2, \
+            f'{layout}: {len(run)} of {expected} samples received; missing {_gaps(run, period)}'
         assert all(stamp % period == 0 for stamp in run)
         unlike = sorted(stamp for stamp in run if run[stamp] != by_stamp[stamp])
         assert unlike == [], f'{layout}: {len(unlike)} of {len(run)} samples differ from the ' \
             f'core chain, first at {unlike[0] if unlike else None} ns'
-    separate = runs['separate']
+    separate = runs['separate'][0]
     errors = [0.785 + 0.3 * math.sin(2 * math.pi * 0.5 * stamp * 1e-9) - separate[stamp][0]
               for stamp in sorted(separate)]
     rms = math.sqrt(sum(e * e for e in errors) / len(errors))
     assert rms < 5e-3, f'sine tracking RMS {1e3 * rms:.2f} mrad'
+
+
+def _gaps(run, period):
+    """Name the stretches of the window (first stamp in s, length) with no sample received."""
+    gaps, expected = [], WINDOW[0]
+    for stamp in sorted(run) + [WINDOW[1] + period]:
+        if stamp > expected:
+            gaps.append(f'{expected * 1e-9:.3f} s x{(stamp - expected) // period}')
+        expected = stamp + period
+    return ', '.join(gaps) or 'none'
 
 
 def test_start_script_stops_every_node_with_no_orphans(tmp_path, domain_id):

@@ -22,18 +22,20 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 import pytest
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
-from ros_helpers import executable, Probe, wait_until
+from ros_helpers import executable, Probe, run_namespace, start_lockstep_sine, wait_until
 from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 import yaml
 
-from dualjoint_ros.nodes.qos import LOOP_QOS
+from dualjoint_ros.nodes.qos import LOCKSTEP_SAMPLE_HISTORY, LOOP_QOS
 from dualjoint_ros.tools import recorder
 from dualjoint_ros.tools.bag_storage import BagWriter, MCAP_END, repair
 from dualjoint_ros.tools.recorder import bag_qos, TOPICS
+from msg_adapters import stamp_to_ns
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 PROGRESS = re.compile(r'^\[recorder\]\s+[\d.]+ s\s+(\d+) messages', re.MULTILINE)
@@ -551,3 +553,54 @@ def test_duration_ends_the_recording_with_a_complete_bag(processes, tmp_path):
     assert [t['topic_metadata']['type'] for t in read_metadata(bag)[
         'topics_with_message_count']] == ['sensor_msgs/msg/JointState', 'rosgraph_msgs/msg/Clock']
     assert re.search(r'recorded 0 messages in 1\.[5-9] s', processes.log(process))
+
+
+@pytest.mark.ros
+def test_a_recorder_stood_still_records_every_sample_of_a_lockstep_run(processes, probe,
+                                                                        tmp_path):
+    """
+    A lockstep plant waits for its readers: a recorder stopped for 3 s records every sample.
+
+    The composed lockstep loop runs several times faster than real time: in 3 s it would run
+    far past the LOCKSTEP_SAMPLE_HISTORY samples its plant keeps for resending (more than 10 s
+    of simulated time on the machines this ran on).  Every ACK_STEPS steps the plant waits
+    until the recorder has acknowledged what it was sent, so the recorder, stopped (SIGSTOP)
+    and continued, still gets every sample from the first on, and the loop ran at most the
+    history's length ahead of it meanwhile.
+    """
+    label = 'stood_still'
+    namespace = run_namespace(label)
+    bag = tmp_path / 'bag'
+    process = _start_recorder(processes, bag, namespace, '--topics', 'joint/true_state')
+    best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.BEST_EFFORT)
+    seen = probe.collect(JointState, f'{namespace}/joint/true_state', best_effort, raw=True)
+
+    def sim_s():
+        return stamp_to_ns(deserialize_message(seen[-1], JointState).header.stamp) * 1e-9 \
+            if seen else 0.0
+    start_lockstep_sine(processes, probe, label, composed=True, readers=2)
+    assert wait_until(lambda: sim_s() > 1.0, 60), f'the run reached {sim_s():.3f} s'
+    os.kill(process.pid, signal.SIGSTOP)
+    try:
+        stopped_at = sim_s()
+        time.sleep(3.0)
+        ran_meanwhile = sim_s() - stopped_at
+    finally:
+        os.kill(process.pid, signal.SIGCONT)
+    end = stopped_at + ran_meanwhile + 20.0
+    assert wait_until(lambda: sim_s() > end, 60), f'the run reached {sim_s():.3f} s'
+    assert processes.stop(process, signal.SIGINT) == 0
+    # A set: the plant re-sends its first sample until the loop answers it.
+    stamps = sorted({stamp_to_ns(deserialize_message(raw, JointState).header.stamp)
+                     for _, _, raw, _ in read_rosbags(bag)[0]})
+    period = 2_000_000
+    gaps = [(a * 1e-9, (b - a) // period - 1) for a, b in zip(stamps, stamps[1:])
+            if b - a != period]
+    assert gaps == [], f'(after s, samples missing): {gaps[:10]}'
+    assert stamps[0] <= 5 * period and stamps[-1] * 1e-9 > end - 10.0, (stamps[0], stamps[-1])
+    history_s = LOCKSTEP_SAMPLE_HISTORY * period * 1e-9
+    assert ran_meanwhile <= history_s, \
+        f'the loop ran {ran_meanwhile:.2f} s while the recorder stood still'
+    print(f'recorder stopped 3 s at {stopped_at:.2f} s of simulated time: the loop ran '
+          f'{ran_meanwhile:.2f} s on meanwhile; {len(stamps)} samples recorded, none missing')
