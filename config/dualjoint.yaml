@@ -30,6 +30,7 @@ hydraulic_plant:
     link.delay: 0.0                    # s, injected delay of force commands
     lockstep: false                    # true: simulated time (see config/lockstep.yaml)
     lockstep_timeout: 5.0              # s (wall)
+    lockstep_real_time_factor: 0.0     # lockstep: at most this x real time (0: unpaced)
     input_timeout: 0.05                # s
 
 sensor_fusion:

@@ -170,7 +170,7 @@ def run_namespace(label):
     return f'/t{os.getpid()}_{label}'
 
 
-def start_lockstep_sine(processes, probe, label, composed=False, readers=1):
+def start_lockstep_sine(processes, probe, label, composed=False, readers=1, plant=None):
     """
     Start a lockstep sine run in the namespace run_namespace(label).
 
@@ -179,7 +179,7 @@ def start_lockstep_sine(processes, probe, label, composed=False, readers=1):
     ROS_DOMAIN_ID cannot move its clocks or mix its samples in.  The plant waits
     unconfigured (autostart false) until the run's readers are there: configured, then
     activated once `readers` subscriptions of joint/true_state and its publisher are
-    discovered, so they see the run from its first sample.
+    discovered, so they see the run from its first sample.  plant: more plant parameters.
     """
     from dualjoint_ros.tools.lifecycle import LifecycleClient
 
@@ -188,7 +188,7 @@ def start_lockstep_sine(processes, probe, label, composed=False, readers=1):
     # them in its own (the defaults, lockstep.yaml, then the run's settings).
     sections = {}
     settings = {'reference_generator': {'profile': 'sine'},
-                'hydraulic_plant': {'autostart': False}}
+                'hydraulic_plant': {'autostart': False, **(plant or {})}}
     for source in (yaml.safe_load(Path(CONFIG).read_text()),
                    yaml.safe_load((ROOT / 'config' / 'lockstep.yaml').read_text()),
                    {key: {'ros__parameters': values} for key, values in settings.items()}):
@@ -202,12 +202,12 @@ def start_lockstep_sine(processes, probe, label, composed=False, readers=1):
             '-r', f'/clock:={namespace}/clock')
     for name in ('system',) if composed else NODES:
         processes.start(name, *args, label=f'{label}_{name}')
-    plant, truth = f'{namespace}/hydraulic_plant', f'{namespace}/joint/true_state'
+    plant_node, truth = f'{namespace}/hydraulic_plant', f'{namespace}/joint/true_state'
     client = LifecycleClient(probe.node, spin=time.sleep, timeout=30.0)
-    states = client.wait_for_state([plant], 'unconfigured', 60)
-    assert states == {plant: 'unconfigured'}, states
-    assert client.change_state(plant, 'configure')
+    states = client.wait_for_state([plant_node], 'unconfigured', 60)
+    assert states == {plant_node: 'unconfigured'}, states
+    assert client.change_state(plant_node, 'configure')
     assert wait_until(lambda: probe.node.count_publishers(truth) > 0
                       and probe.node.count_subscribers(truth) >= readers, 30)
     time.sleep(0.5)  # the matches, seen from the plant's side too
-    assert client.change_state(plant, 'activate')
+    assert client.change_state(plant_node, 'activate')

@@ -148,8 +148,9 @@ class HydraulicPlantNode(DualJointNode):
               'when the force command answering the latest sample has arrived (other nodes '
               'then need use_sim_time)', read_only=True),
         Param('lockstep_timeout', 5.0, 'Lockstep: wall time to wait for a force command '
-              'before advancing without it, or for the readers of the samples to acknowledge '
-              'them (both counted and reported)', 's', low=0.01, high=600.0),
+              'before advancing without it (counted and reported)', 's', low=0.01, high=600.0),
+        Param('lockstep_real_time_factor', 0.0, 'Lockstep: at most this many simulated seconds '
+              'per wall second (0: as fast as the loop answers)', low=0.0, high=1000.0),
         INPUT_TIMEOUT,
     ) + FAULT_PARAMS
 
@@ -216,6 +217,8 @@ class HydraulicPlantNode(DualJointNode):
         if any(name.startswith('fault.') for name in changed):
             self._apply_faults()
         self.command_input.set_timeout(params['input_timeout'])
+        if 'lockstep_real_time_factor' in changed:
+            self.stepping.set_pace(params['lockstep_real_time_factor'])
 
     def _apply_faults(self):
         for index in (1, 2):

@@ -13,25 +13,21 @@ down against the reference.
 takes the next step as soon as the force command answering its latest sample arrives; it
 re-sends the first sample until the loop answers, and after ``lockstep_timeout`` s of wall time
 without an answer it advances without one (counted, logged: the run is then no longer
-deterministic).  Its loop outruns real time, so every ACK_STEPS steps it also waits (wall time,
-at most ``lockstep_timeout`` s) until every reliable reader of its samples, in the loop or
-outside it (a recorder, a probe), has acknowledged them: the LOCKSTEP_SAMPLE_HISTORY samples it
-keeps then always hold every sample a reader has not had yet, however long the machine stood
-that reader still.  A reader that does not acknowledge in time (a stopped process) is counted
-and logged, and the plant goes on.
+deterministic).  With ``lockstep_real_time_factor`` F > 0 it steps at most once per period / F
+of wall time (at most F times real time): a reader outside the loop (a recorder, a live view)
+then has to keep up with F times the plant's rate only.
 """
 
-from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 
 from dualjoint_ros.nodes.guarded_io import LOG_THROTTLE
-from dualjoint_ros.nodes.qos import CLOCK_QOS, LOCKSTEP_SAMPLE_HISTORY
+from dualjoint_ros.nodes.qos import CLOCK_QOS
 from msg_adapters import clock_to_msg
 
-__all__ = ['ACK_STEPS', 'LockstepStepping', 'RealTimeStepping']
+__all__ = ['LockstepStepping', 'RealTimeStepping']
 
-ACK_STEPS = LOCKSTEP_SAMPLE_HISTORY // 2  # lockstep steps between waits for acknowledgements
 LOCKSTEP_CHECK_PERIOD = 0.1  # s (wall): re-send / timeout check while lockstep waits
+UNPACED_PERIOD = 1.0  # s (wall): the pace timer's period while lockstep is not paced
 MAX_CATCH_UP = 0.25  # s: a longer stall (a debugger, a suspended process) is not replayed
 TICK_SLACK = 0.25  # periods: a tick at most this far ahead of the simulation publishes it as is
 
@@ -86,6 +82,9 @@ class RealTimeStepping:
         self.node.advance(min(elapsed, MAX_CATCH_UP), self.simulated_ns)
         self.simulated_ns = time_ns
 
+    def set_pace(self, factor):
+        """Nothing to pace: real time runs at real time."""
+
     def before_sample(self, stamp_ns):
         """Nothing goes before a sample in real time."""
 
@@ -105,9 +104,19 @@ class LockstepStepping:
         self.sim_ns = 0
         self.started = False
         self.timeouts = 0
-        self.steps = 0
-        self.unacknowledged = 0  # waits for acknowledgements that timed out
+        self.pending = False  # the latest sample is answered; the pace holds the next step
+        self.pace_ns = 0  # wall time between two steps at the most (0: not paced)
+        self.due_ns = 0  # when the next step may be taken (wall, the node's clock)
+        self.pace_timer = node.create_timer(UNPACED_PERIOD, self.on_pace)
+        self.set_pace(node.params['lockstep_real_time_factor'])
         node.create_timer(LOCKSTEP_CHECK_PERIOD, self.on_check)
+
+    def set_pace(self, factor):
+        """Step at most factor times real time (0: as soon as each sample is answered)."""
+        self.pace_ns = int(round(self.node.period_ns / factor)) if factor > 0 else 0
+        self.pace_timer.timer_period_ns = self.pace_ns or int(UNPACED_PERIOD * 1e9)
+        if not self.pace_ns and self.pending:
+            self.take_step()
 
     def activate(self):
         """Take the first step at the first activation."""
@@ -116,31 +125,32 @@ class LockstepStepping:
             self.step(node.period, node.period_ns)
 
     def answered(self):
-        """Step to the next sample now: the latest one is answered."""
-        node = self.node
+        """Step to the next sample now (or when the pace lets it): the latest one is answered."""
         self.started = True
-        self.sim_ns += node.period_ns
+        self.sim_ns += self.node.period_ns
+        if self.pace_ns and self.node.now_ns() < self.due_ns:
+            self.pending = True
+            return
+        self.take_step()
+
+    def on_pace(self):
+        """Take the step the pace held: a pace has passed since the last step."""
+        if self.pending:
+            self.take_step()
+
+    def take_step(self):
+        """Step to the sample after the answered one; the next is due a pace later."""
+        node = self.node
+        self.pending = False
+        if self.pace_ns:
+            self.due_ns = node.now_ns() + self.pace_ns
+            self.pace_timer.reset()  # it calls on_pace when the next step is due
         self.step(node.period, self.sim_ns + node.period_ns)
 
     def step(self, elapsed, stamp_ns):
         """Advance the simulation by elapsed s, publish the sample stamped stamp_ns."""
         self.node.advance(elapsed, self.node.now_ns())
-        self.steps += 1
-        if self.steps % ACK_STEPS == 0:
-            self.wait_for_readers()
         self.node.send_new_sample(stamp_ns)
-
-    def wait_for_readers(self):
-        """Wait until the reliable readers of the samples have acknowledged all sent so far."""
-        node = self.node
-        timeout = node.params['lockstep_timeout']
-        for publisher in (node.state_publisher, node.truth_publisher):
-            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(timeout * 1e9))):
-                self.unacknowledged += 1
-                node.get_logger().warning(
-                    f'lockstep: a reader of {publisher.topic_name} acknowledged no samples for '
-                    f'{timeout:.2f} s; going on (it loses what the history no longer holds)',
-                    throttle_duration_sec=LOG_THROTTLE)
 
     def on_check(self):
         """Re-send the first sample until the loop answers; report a stalled loop."""
@@ -169,4 +179,3 @@ class LockstepStepping:
     def report(self, values):
         """Add the lockstep timeouts to /diagnostics."""
         values['lockstep_timeouts'] = self.timeouts
-        values['lockstep_unacknowledged'] = self.unacknowledged

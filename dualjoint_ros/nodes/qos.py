@@ -7,9 +7,10 @@ The plant's sample publishers keep the last SAMPLE_HISTORY samples for resending
 history of one, a sample a reader lost in transport (seen once under load) is replaced by the
 next before it can be resent.  Readers keep depth 1; a resent sample reaching a node after a
 newer one is answered with its own (old) stamp, which the plant ignores.  A lockstep plant
-keeps LOCKSTEP_SAMPLE_HISTORY samples instead and waits for its readers' acknowledgements every
-half of that (plant_stepping): its loop outruns real time, and a reader outside it (a recorder,
-a test's probe) that the machine stood still for seconds gets what it missed resent.  A tool
+keeps LOCKSTEP_SAMPLE_HISTORY samples instead: its loop outruns real time, and a reader outside
+it (a recorder, a test's probe) that the machine stood still gets what it missed resent, as long
+as the loop has not run that many samples past it (lockstep_real_time_factor bounds how fast it
+runs; with 10 kept, a recorder stopped in a composed lockstep run got 1011 of 2001).  A tool
 that records loop topics (the monitor, rejoin) reads them with RECORD_QOS: it keeps the last
 1000 (2 s at 500 Hz), so a reader that takes in batches or that the machine stalls loses
 nothing it has received.

@@ -58,17 +58,14 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from dualjoint_ros.nodes.process import StopRequest
-from dualjoint_ros.nodes.qos import DIAGNOSTICS_QOS, LOCKSTEP_SAMPLE_HISTORY, LOOP_QOS, SAMPLE_QOS
+from dualjoint_ros.nodes.qos import DIAGNOSTICS_QOS, LOOP_QOS, SAMPLE_QOS
 from dualjoint_ros.tools.bag_storage import BagWriter, RecorderError, repair
 
 FLUSH_PERIOD = 0.5  # s, default time between two flushes to the file
 PROGRESS_PERIOD = 1.0  # s
 DRAIN_TIME = 0.2  # s, longest time spent taking already received messages after a signal
 DRAIN_QUIET = 0.05  # s without a message that ends the drain
-# Samples queued per subscription: a lockstep plant keeps LOCKSTEP_SAMPLE_HISTORY and waits for
-# acknowledgements every half of that, so a recorder it stood still for gets at most 1.5 times
-# that at once.
-RECORD_DEPTH = 2 * LOCKSTEP_SAMPLE_HISTORY
+RECORD_DEPTH = 5000  # samples queued per subscription (10 s at 500 Hz, as a lockstep plant keeps)
 
 
 class TopicSpec(NamedTuple):

@@ -339,17 +339,19 @@ def test_second_namespaced_instance_runs_without_crosstalk(processes, domain_id)
 
 
 WINDOW = (4_000_000_000, 8_000_000_000)  # ns of simulated time compared between two runs
+PACE = 2.0  # lockstep_real_time_factor of those runs
 
 
 def _lockstep_run(tmp_path, label, composed=False):
     """
-    Return ({stamp: true state} of a lockstep sine run, whether its plant logged a slow reader).
+    Return {stamp: true state} of a lockstep sine run, separate processes or composed.
 
     The probe is there from the run's first sample (start_lockstep_sine).  It records the
-    serialized samples and reads them afterwards; a loaded machine that stands the probe still
-    gets the samples it missed resent: the lockstep plant keeps LOCKSTEP_SAMPLE_HISTORY and
-    waits for its readers' acknowledgements every half of that, and the probe's reader keeps
-    what it has not taken yet (LOCKSTEP_RECORD_QOS).
+    serialized samples and reads them afterwards.  The run is paced at PACE times real time
+    (lockstep_real_time_factor): unpaced, a composed run goes at 7x and more, and the plant's
+    5000 samples kept for resending (LOCKSTEP_SAMPLE_HISTORY) covered a stall of the probe of
+    barely a second (CI: 1402 of 2001 received); at PACE they cover 5 s.  The probe's reader
+    keeps what it has not taken yet (LOCKSTEP_RECORD_QOS).
     """
     domain = next_domain_id()
     processes = Processes(domain, tmp_path)
@@ -357,7 +359,8 @@ def _lockstep_run(tmp_path, label, composed=False):
     try:
         truth = probe.collect(JointState, f'{run_namespace(label)}/joint/true_state',
                               LOCKSTEP_RECORD_QOS, raw=True)
-        start_lockstep_sine(processes, probe, label, composed)
+        start_lockstep_sine(processes, probe, label, composed,
+                            plant={'lockstep_real_time_factor': PACE})
 
         def last_stamp():
             return stamp_to_ns(deserialize_message(truth[-1], JointState).header.stamp)
@@ -366,10 +369,8 @@ def _lockstep_run(tmp_path, label, composed=False):
         for data in list(truth):
             msg = deserialize_message(data, JointState)
             samples[stamp_to_ns(msg.header.stamp)] = tuple(msg.position) + tuple(msg.velocity)
-        plant_log = tmp_path / f'{label}_{"system" if composed else "hydraulic_plant"}.log'
-        return ({stamp: value for stamp, value in samples.items()
-                 if WINDOW[0] <= stamp <= WINDOW[1]},
-                'acknowledged no samples' in plant_log.read_text())
+        return {stamp: value for stamp, value in samples.items()
+                if WINDOW[0] <= stamp <= WINDOW[1]}
     finally:
         probe.close()
         processes.stop_all()
@@ -391,20 +392,62 @@ def test_lockstep_runs_repeat_sample_for_sample_in_both_layouts_and_track_the_si
     runs = {'separate': _lockstep_run(tmp_path, 'separate'),
             'composed': _lockstep_run(tmp_path, 'composed', composed=True)}
     expected = (WINDOW[1] - WINDOW[0]) // period + 1
-    for layout, (run, probe_stalled) in runs.items():
-        # Every sample reaches the probe, unless the machine stood it still for longer than
-        # the plant waits for acknowledgements (lockstep_timeout), which the plant logs.
-        assert len(run) == expected or probe_stalled and len(run) > expected // 2, \
+    for layout, run in runs.items():
+        assert len(run) == expected, \
             f'{layout}: {len(run)} of {expected} samples received; missing {_gaps(run, period)}'
         assert all(stamp % period == 0 for stamp in run)
         unlike = sorted(stamp for stamp in run if run[stamp] != by_stamp[stamp])
         assert unlike == [], f'{layout}: {len(unlike)} of {len(run)} samples differ from the ' \
             f'core chain, first at {unlike[0] if unlike else None} ns'
-    separate = runs['separate'][0]
+    separate = runs['separate']
     errors = [0.785 + 0.3 * math.sin(2 * math.pi * 0.5 * stamp * 1e-9) - separate[stamp][0]
               for stamp in sorted(separate)]
     rms = math.sqrt(sum(e * e for e in errors) / len(errors))
     assert rms < 5e-3, f'sine tracking RMS {1e3 * rms:.2f} mrad'
+
+
+def test_lockstep_pace_bounds_the_run_and_is_changed_live(tmp_path):
+    """
+    Paced at 0.25, a composed lockstep run goes at most a quarter of real time; unpaced live, fast.
+
+    lockstep_real_time_factor set to 0 while it runs (as ros2 param set does): the run goes as
+    fast as the loop answers.
+
+    Upper bounds hold on any machine; the unpaced run is only asked to go twice the paced
+    bound (an idle machine runs it at 7x real time and more).
+    """
+    domain = next_domain_id()
+    processes = Processes(domain, tmp_path)
+    probe = Probe(domain)
+    try:
+        label = 'paced'
+        best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                 reliability=ReliabilityPolicy.BEST_EFFORT)
+        seen = probe.collect(JointState, f'{run_namespace(label)}/joint/true_state',
+                             best_effort, raw=True)
+
+        def sim_s():
+            return stamp_to_ns(deserialize_message(seen[-1], JointState).header.stamp) * 1e-9 \
+                if seen else 0.0
+
+        def rate_over(seconds):
+            """Return simulated seconds per wall second over the next seconds of wall time."""
+            sim, wall = sim_s(), time.monotonic()
+            time.sleep(seconds)
+            return (sim_s() - sim) / (time.monotonic() - wall)
+        start_lockstep_sine(processes, probe, label, composed=True,
+                            plant={'lockstep_real_time_factor': 0.25})
+        assert wait_until(lambda: sim_s() > 0.1, 60), f'the run reached {sim_s():.3f} s'
+        paced = rate_over(2.0)
+        assert 0.0 < paced <= 0.25 * 1.05, f'paced at 0.25: {paced:.3f}x real time'
+        probe.set_parameters(f'{run_namespace(label)}/hydraulic_plant',
+                             {'lockstep_real_time_factor': 0.0})
+        unpaced = rate_over(2.0)
+        assert unpaced > 0.5, f'unpaced: {unpaced:.3f}x real time (paced: {paced:.3f}x)'
+        print(f'lockstep composed: {paced:.3f}x real time paced at 0.25, {unpaced:.2f}x unpaced')
+    finally:
+        probe.close()
+        processes.stop_all()
 
 
 def _gaps(run, period):

@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 import yaml
 
-from dualjoint_ros.nodes.qos import LOCKSTEP_SAMPLE_HISTORY, LOOP_QOS
+from dualjoint_ros.nodes.qos import LOOP_QOS
 from dualjoint_ros.tools import recorder
 from dualjoint_ros.tools.bag_storage import BagWriter, MCAP_END, repair
 from dualjoint_ros.tools.recorder import bag_qos, TOPICS
@@ -556,19 +556,17 @@ def test_duration_ends_the_recording_with_a_complete_bag(processes, tmp_path):
 
 
 @pytest.mark.ros
-def test_a_recorder_stood_still_records_every_sample_of_a_lockstep_run(processes, probe,
-                                                                        tmp_path):
+def test_a_recorder_stood_still_records_every_sample_of_a_paced_lockstep_run(processes, probe,
+                                                                              tmp_path):
     """
-    A lockstep plant waits for its readers: a recorder stopped for 3 s records every sample.
+    A recorder stopped for 3 s in a lockstep run paced at 2x real time records every sample.
 
-    The composed lockstep loop runs several times faster than real time: in 3 s it would run
-    far past the LOCKSTEP_SAMPLE_HISTORY samples its plant keeps for resending (more than 10 s
-    of simulated time on the machines this ran on).  Every ACK_STEPS steps the plant waits
-    until the recorder has acknowledged what it was sent, so the recorder, stopped (SIGSTOP)
-    and continued, still gets every sample from the first on, and the loop ran at most the
-    history's length ahead of it meanwhile.
+    The plant keeps LOCKSTEP_SAMPLE_HISTORY samples (10 s of simulated time) for resending;
+    paced at 2x (lockstep_real_time_factor), the loop runs 6 s of simulated time on while the
+    recorder stands still (SIGSTOP), and the recorder, continued, gets them all resent.
+    Unpaced, the composed loop would run past the history in the 3 s (it lost 1453 samples).
     """
-    label = 'stood_still'
+    label, pace = 'stood_still', 2.0
     namespace = run_namespace(label)
     bag = tmp_path / 'bag'
     process = _start_recorder(processes, bag, namespace, '--topics', 'joint/true_state')
@@ -579,17 +577,20 @@ def test_a_recorder_stood_still_records_every_sample_of_a_lockstep_run(processes
     def sim_s():
         return stamp_to_ns(deserialize_message(seen[-1], JointState).header.stamp) * 1e-9 \
             if seen else 0.0
-    start_lockstep_sine(processes, probe, label, composed=True, readers=2)
+    start_lockstep_sine(processes, probe, label, composed=True, readers=2,
+                        plant={'lockstep_real_time_factor': pace})
     assert wait_until(lambda: sim_s() > 1.0, 60), f'the run reached {sim_s():.3f} s'
     os.kill(process.pid, signal.SIGSTOP)
     try:
-        stopped_at = sim_s()
+        stopped_at, wall = sim_s(), time.monotonic()
         time.sleep(3.0)
-        ran_meanwhile = sim_s() - stopped_at
+        ran, wall = sim_s() - stopped_at, time.monotonic() - wall
     finally:
         os.kill(process.pid, signal.SIGCONT)
-    end = stopped_at + ran_meanwhile + 20.0
+    assert ran <= pace * wall + 0.1, f'{ran:.2f} s of simulated time in {wall:.2f} s of wall time'
+    end = stopped_at + ran + 4.0
     assert wait_until(lambda: sim_s() > end, 60), f'the run reached {sim_s():.3f} s'
+    time.sleep(1.0)  # the recorder takes what it was resent
     assert processes.stop(process, signal.SIGINT) == 0
     # A set: the plant re-sends its first sample until the loop answers it.
     stamps = sorted({stamp_to_ns(deserialize_message(raw, JointState).header.stamp)
@@ -598,9 +599,6 @@ def test_a_recorder_stood_still_records_every_sample_of_a_lockstep_run(processes
     gaps = [(a * 1e-9, (b - a) // period - 1) for a, b in zip(stamps, stamps[1:])
             if b - a != period]
     assert gaps == [], f'(after s, samples missing): {gaps[:10]}'
-    assert stamps[0] <= 5 * period and stamps[-1] * 1e-9 > end - 10.0, (stamps[0], stamps[-1])
-    history_s = LOCKSTEP_SAMPLE_HISTORY * period * 1e-9
-    assert ran_meanwhile <= history_s, \
-        f'the loop ran {ran_meanwhile:.2f} s while the recorder stood still'
-    print(f'recorder stopped 3 s at {stopped_at:.2f} s of simulated time: the loop ran '
-          f'{ran_meanwhile:.2f} s on meanwhile; {len(stamps)} samples recorded, none missing')
+    assert stamps[0] <= 5 * period and stamps[-1] * 1e-9 > end, (stamps[0], stamps[-1])
+    print(f'recorder stopped {wall:.2f} s at {stopped_at:.2f} s of simulated time: the loop ran '
+          f'{ran:.2f} s on meanwhile; {len(stamps)} samples recorded, none missing')
