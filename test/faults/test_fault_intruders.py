@@ -33,6 +33,7 @@ PLAYED_FROM_S = (5.0, 2.0)  # the samples played were published this long ago
 # noise (an unlocked input took the RMS to 140-156 mrad, max 300-330 mrad).
 ENVELOPE = 20e-3
 RMS_BOUND_FACTOR = 3.0
+BASELINE_TRIES = 3  # times the test waits for PLAY_S s of tracking within ENVELOPE
 CONSUMERS = {'actuators/state': ('sensor_fusion', 'force_allocator'),
              'joint/state': ('joint_controller',)}
 RECORDED = {'actuators/state': 'actuators', 'joint/state': 'joint'}
@@ -80,10 +81,18 @@ def another_source(entry):
 
 @pytest.mark.parametrize('topic', sorted(CONSUMERS))
 def test_an_old_run_played_on_a_loop_input_is_ignored_and_named(system, topic):
-    wait_tracking(system, ENVELOPE)
-    before = now_ns()
-    time.sleep(PLAY_S)
-    start = now_ns()
+    # The play starts after PLAY_S s of normal tracking.  A loop the machine disturbed without
+    # a stall the analysis tells (CI: max 45 mrad in the 3 s before, 22.7 while the old run
+    # played) is given the time again, up to BASELINE_TRIES times.
+    for _ in range(BASELINE_TRIES):
+        wait_tracking(system, ENVELOPE)
+        before = now_ns()
+        time.sleep(PLAY_S)
+        start = now_ns()
+        system.caught_up(start)
+        base, _ = clean_errors(system, tracking_errors(system, before, start), before, start)
+        if error_stats(base)[1] <= ENVELOPE:
+            break
     player = f'{system.namespace}/old_run_player'
 
     def naming_the_player(entry):  # the graph may list a new node a report or two late
@@ -95,7 +104,6 @@ def test_an_old_run_played_on_a_loop_input_is_ignored_and_named(system, topic):
         time.sleep(max(0.0, (start + PLAY_S * 1e9 - now_ns()) * 1e-9))
         end = now_ns()
     system.caught_up(end)
-    base, _ = clean_errors(system, tracking_errors(system, before, start), before, start)
     during, stalls = clean_errors(system, tracking_errors(system, start, end), start, end)
     (base_rms, base_max), (rms, peak) = error_stats(base), error_stats(during)
     cleared = {name: system.diagnostics.wait(
@@ -125,6 +133,8 @@ def test_an_old_run_played_on_a_loop_input_is_ignored_and_named(system, topic):
     assert missing == [], f'no ERROR about another source naming {player} on {topic} from ' \
         f'{missing}: {[e[3] for e in system.diagnostics.history if e[1] == f"/{missing[0]}"][-3:]}'
     assert all(count >= 1 for count in ignored.values()), ignored
+    assert base_max <= ENVELOPE, f'the loop never tracked within {1e3 * ENVELOPE:.0f} mrad ' \
+        f'for {PLAY_S:g} s before the play (last: max {1e3 * base_max:.1f} mrad)'
     assert peak <= ENVELOPE, f'tracking max {1e3 * peak:.1f} mrad while the old run played'
     assert rms <= RMS_BOUND_FACTOR * base_rms + 2e-3, (rms, base_rms)
     assert all(cleared.values()), f'ERROR about another source still reported: {cleared}'

@@ -439,7 +439,8 @@ def test_lockstep_pace_bounds_the_run_and_is_changed_live(tmp_path):
                             plant={'lockstep_real_time_factor': 0.25})
         assert wait_until(lambda: sim_s() > 0.1, 60), f'the run reached {sim_s():.3f} s'
         paced = rate_over(2.0)
-        assert 0.0 < paced <= 0.25 * 1.05, f'paced at 0.25: {paced:.3f}x real time'
+        # The slack: 50 ms of simulated time, 200 ms of the probe's own lag at either end.
+        assert 0.0 < paced <= 0.25 + 0.05 / 2.0, f'paced at 0.25: {paced:.3f}x real time'
         probe.set_parameters(f'{run_namespace(label)}/hydraulic_plant',
                              {'lockstep_real_time_factor': 0.0})
         unpaced = rate_over(2.0)

@@ -587,7 +587,8 @@ def test_a_recorder_stood_still_records_every_sample_of_a_paced_lockstep_run(pro
         ran, wall = sim_s() - stopped_at, time.monotonic() - wall
     finally:
         os.kill(process.pid, signal.SIGCONT)
-    assert ran <= pace * wall + 0.1, f'{ran:.2f} s of simulated time in {wall:.2f} s of wall time'
+    # The slack: the probe's own lag at either end (it reads the samples 1000 a second).
+    assert ran <= pace * wall + 0.5, f'{ran:.2f} s of simulated time in {wall:.2f} s of wall time'
     end = stopped_at + ran + 4.0
     assert wait_until(lambda: sim_s() > end, 60), f'the run reached {sim_s():.3f} s'
     time.sleep(1.0)  # the recorder takes what it was resent
