@@ -170,6 +170,29 @@ def run_namespace(label):
     return f'/t{os.getpid()}_{label}'
 
 
+def watch_simulated_time(probe, label):
+    """
+    Return a function giving the stamp (s) of run label's latest true state received (0 before).
+
+    The probe reads joint/true_state best effort with depth 1: a reader the run's plant never
+    resends to.
+    """
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from msg_adapters import stamp_to_ns
+
+    latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.BEST_EFFORT)
+    seen = probe.collect(JointState, f'{run_namespace(label)}/joint/true_state', latest, raw=True)
+
+    def simulated_s():
+        return stamp_to_ns(deserialize_message(seen[-1], JointState).header.stamp) * 1e-9 \
+            if seen else 0.0
+    return simulated_s
+
+
 def start_lockstep_sine(processes, probe, label, composed=False, readers=1, plant=None):
     """
     Start a lockstep sine run in the namespace run_namespace(label).

@@ -27,6 +27,7 @@ from ros_helpers import (
     run_namespace,
     start_lockstep_sine,
     wait_until,
+    watch_simulated_time,
 )
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -421,14 +422,7 @@ def test_lockstep_pace_bounds_the_run_and_is_changed_live(tmp_path):
     probe = Probe(domain)
     try:
         label = 'paced'
-        best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                 reliability=ReliabilityPolicy.BEST_EFFORT)
-        seen = probe.collect(JointState, f'{run_namespace(label)}/joint/true_state',
-                             best_effort, raw=True)
-
-        def sim_s():
-            return stamp_to_ns(deserialize_message(seen[-1], JointState).header.stamp) * 1e-9 \
-                if seen else 0.0
+        sim_s = watch_simulated_time(probe, label)
 
         def rate_over(seconds):
             """Return simulated seconds per wall second over the next seconds of wall time."""

@@ -22,9 +22,15 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 import pytest
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
-from ros_helpers import executable, Probe, run_namespace, start_lockstep_sine, wait_until
+from ros_helpers import (
+    executable,
+    Probe,
+    run_namespace,
+    start_lockstep_sine,
+    wait_until,
+    watch_simulated_time,
+)
 from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
@@ -570,13 +576,7 @@ def test_a_recorder_stood_still_records_every_sample_of_a_paced_lockstep_run(pro
     namespace = run_namespace(label)
     bag = tmp_path / 'bag'
     process = _start_recorder(processes, bag, namespace, '--topics', 'joint/true_state')
-    best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=ReliabilityPolicy.BEST_EFFORT)
-    seen = probe.collect(JointState, f'{namespace}/joint/true_state', best_effort, raw=True)
-
-    def sim_s():
-        return stamp_to_ns(deserialize_message(seen[-1], JointState).header.stamp) * 1e-9 \
-            if seen else 0.0
+    sim_s = watch_simulated_time(probe, label)
     start_lockstep_sine(processes, probe, label, composed=True, readers=2,
                         plant={'lockstep_real_time_factor': pace})
     assert wait_until(lambda: sim_s() > 1.0, 60), f'the run reached {sim_s():.3f} s'
