@@ -165,6 +165,19 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / 'config' / 'dualjoint.yaml')
 
 
+def keep_all_qos():
+    """
+    Return the QoS of a probe that must receive every sample of a run: reliable, keep 20000.
+
+    The run goes on while the probe catches up: its reader keeps every sample until taken (with
+    2000 kept, a lagging probe lost a lockstep window's oldest: 1116 of 2000 received in CI).
+    """
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
+                      reliability=ReliabilityPolicy.RELIABLE)
+
+
 def run_namespace(label):
     """Return a namespace of this test process's own for the run labelled label."""
     return f'/t{os.getpid()}_{label}'

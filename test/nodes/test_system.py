@@ -19,6 +19,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from ros_helpers import (
     CONFIG,
+    keep_all_qos,
     next_domain_id,
     NODES,
     Probe,
@@ -40,11 +41,6 @@ pytestmark = pytest.mark.ros
 
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                         reliability=ReliabilityPolicy.RELIABLE)
-# The lockstep run goes on past the window while the probe catches up: its reader keeps every
-# sample until taken (with 2000 kept, a lagging probe lost the window's oldest: 1116 of 2000
-# received in CI, with the plant's history at 5000).
-LOCKSTEP_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
-                                 reliability=ReliabilityPolicy.RELIABLE)
 
 
 def start_system(processes, *ros_args, label=''):
@@ -352,14 +348,14 @@ def _lockstep_run(tmp_path, label, composed=False):
     (lockstep_real_time_factor): unpaced, a composed run goes at 7x and more, and the plant's
     5000 samples kept for resending (LOCKSTEP_SAMPLE_HISTORY) covered a stall of the probe of
     barely a second (CI: 1402 of 2001 received); at PACE they cover 5 s.  The probe's reader
-    keeps what it has not taken yet (LOCKSTEP_RECORD_QOS).
+    keeps what it has not taken yet (keep_all_qos).
     """
     domain = next_domain_id()
     processes = Processes(domain, tmp_path)
     probe = Probe(domain)
     try:
         truth = probe.collect(JointState, f'{run_namespace(label)}/joint/true_state',
-                              LOCKSTEP_RECORD_QOS, raw=True)
+                              keep_all_qos(), raw=True)
         start_lockstep_sine(processes, probe, label, composed,
                             plant={'lockstep_real_time_factor': PACE})
 

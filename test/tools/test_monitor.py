@@ -12,8 +12,7 @@ import csv
 from pathlib import Path
 
 import pytest
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from ros_helpers import executable, wait_until
+from ros_helpers import executable, keep_all_qos, wait_until
 from sensor_msgs.msg import JointState
 
 from dualjoint_ros.tools.monitor import NODES
@@ -24,8 +23,6 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ('--params-file', str(ROOT / 'config' / 'dualjoint.yaml'),
            '--params-file', str(ROOT / 'config' / 'demo.yaml'))  # as scripts/demo starts them
-PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
-                       reliability=ReliabilityPolicy.RELIABLE)
 MATCH_S = 2e-6  # a row's time (float s from the first row) against a stamp
 MISSING_MAX = 0.02  # of the window's samples
 
@@ -46,7 +43,7 @@ def _matching_stamps(offsets, stamps):
 
 
 def test_monitor_records_the_truth_samples_of_its_window(processes, probe, tmp_path):
-    truth = probe.collect(JointState, 'joint/true_state', PROBE_QOS)
+    truth = probe.collect(JointState, 'joint/true_state', keep_all_qos())
     for name in NODES:
         processes.start(name, *CONFIGS)
     # The probe first: it must hold every sample of the monitor's window.
