@@ -1,10 +1,14 @@
 """Input watchdog, lateness of periodic calls, and the lock of a loop input on one source."""
 
-__all__ = ['AHEAD_NS', 'InputWatchdog', 'CallLateness', 'SourceLock']
+__all__ = ['AHEAD_NS', 'BEHIND_NS', 'InputWatchdog', 'CallLateness', 'SourceLock']
 
 # No sample of the loop is stamped further ahead of a node's clock (ns): beyond it, a sample
 # is another source's (SourceLock); up to it, an arrival may be counted ahead (InputWatchdog).
 AHEAD_NS = 1_000_000_000
+# A new source's first sample, after the one taken fell silent, is stamped at most this long
+# before the node's clock (ns): a restarted plant's is not older, an old run played from a
+# bag is (SourceLock).
+BEHIND_NS = 1_000_000_000
 
 
 class InputWatchdog:
@@ -86,8 +90,10 @@ class SourceLock:
     played on the live graph, a stray publisher of old data): it is ignored and counted.  So is
     one stamped more than AHEAD_NS after the clock of the node (no sample of this machine's
     loop is; taken, it would lock the source out).  Once the source taken has been silent for
-    longer than the timeout, the next sample is taken whatever its past stamp (a restarted
-    plant), as is one after the clock went back.
+    longer than the timeout, the next sample stamped at most BEHIND_NS before the clock is
+    taken whatever its past stamp (a restarted plant), as is any sample after the clock went
+    back.  An old run's sample is not taken in a silence of the source (a stall of the plant
+    on a loaded machine): in one, the loop would act on a joint angle seconds old.
     """
 
     __slots__ = ('last_stamp_ns', 'last_ns', 'ignored')
@@ -102,8 +108,10 @@ class SourceLock:
         """Return True when the sample stamped stamp_ns arriving at now_ns is the source's."""
         if stamp_ns > now_ns + AHEAD_NS:
             return False
-        return (self.last_stamp_ns is None or stamp_ns >= self.last_stamp_ns
-                or not 0 <= now_ns - self.last_ns <= timeout_ns)
+        if self.last_stamp_ns is None or stamp_ns >= self.last_stamp_ns:
+            return True
+        silent_ns = now_ns - self.last_ns
+        return silent_ns < 0 or silent_ns > timeout_ns and now_ns - stamp_ns <= BEHIND_NS
 
     def take(self, stamp_ns, now_ns):
         """Record an admitted sample that was good input: the source's latest."""

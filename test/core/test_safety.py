@@ -1,6 +1,12 @@
 """The input watchdog and the lateness of the watchdog's own periodic call."""
 
-from dualjoint_ros.core.safety import AHEAD_NS, CallLateness, InputWatchdog, SourceLock
+from dualjoint_ros.core.safety import (
+    AHEAD_NS,
+    BEHIND_NS,
+    CallLateness,
+    InputWatchdog,
+    SourceLock,
+)
 
 MS = 1_000_000
 
@@ -78,3 +84,15 @@ def test_source_lock_keeps_to_later_stamps_until_its_source_falls_silent():
     ahead = 2_000_001 + timeout + AHEAD_NS
     assert not lock.admits(ahead + 1, 2_000_001 + timeout, timeout)  # stamped too far ahead
     assert lock.admits(ahead, 2_000_001 + timeout, timeout)
+
+
+def test_source_lock_takes_no_old_run_in_a_silence_of_its_source():
+    # The plant stood still for longer than the timeout (a loaded machine); an old run's
+    # sample, stamped seconds before, arrives first: it is not the new source.
+    lock, timeout, now = SourceLock(), 50_000_000, 10_000_000_000
+    lock.take(now, now)
+    later = now + 2 * timeout
+    assert not lock.admits(later - BEHIND_NS - 1, later, timeout)  # an old run's
+    assert lock.admits(later - BEHIND_NS, later, timeout)  # a source whose clock is behind
+    assert lock.admits(now - 1, later, timeout)  # the plant's, sent before its stall
+    assert lock.admits(later - 5 * BEHIND_NS, now - 1, timeout)  # after the clock went back
