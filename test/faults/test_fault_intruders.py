@@ -104,10 +104,11 @@ def test_an_old_run_played_on_a_loop_input_is_ignored_and_named(system, topic):
     after = end + AFTER_GAP_NS
     time.sleep(max(0.0, (after + PLAY_S * 1e9 - now_ns()) * 1e-9))
     system.caught_up(after + int(PLAY_S * 1e9))
-    (base_rms, base_max), (rms, peak), (after_rms, after_max) = (
-        error_stats(clean_errors(system, tracking_errors(system, begin, until), begin, until)[0])
+    (base, _), (during, stalls), (after_play, _) = (
+        clean_errors(system, tracking_errors(system, begin, until), begin, until)
         for begin, until in ((before, start), (start, end), (after, after + int(PLAY_S * 1e9))))
-    stalls = clean_errors(system, tracking_errors(system, start, end), start, end)[1]
+    (base_rms, base_max), (rms, peak), (after_rms, after_max) = (
+        error_stats(errors) for errors in (base, during, after_play))
     # What this machine's loop does without the old run, right before and after it.
     envelope = max(ENVELOPE, base_max, after_max)
     rms_bound = RMS_BOUND_FACTOR * max(base_rms, after_rms) + 2e-3
