@@ -341,7 +341,7 @@ PACE = 2.0  # lockstep_real_time_factor of those runs
 
 def _lockstep_run(tmp_path, label, composed=False):
     """
-    Return {stamp: true state} of a lockstep sine run, separate processes or composed.
+    Return {stamp: true state} of a lockstep sine run up to WINDOW's end, separate or composed.
 
     The probe is there from the run's first sample (start_lockstep_sine).  It records the
     serialized samples and reads them afterwards.  The run is paced at PACE times real time
@@ -366,8 +366,7 @@ def _lockstep_run(tmp_path, label, composed=False):
         for data in list(truth):
             msg = deserialize_message(data, JointState)
             samples[stamp_to_ns(msg.header.stamp)] = tuple(msg.position) + tuple(msg.velocity)
-        return {stamp: value for stamp, value in samples.items()
-                if WINDOW[0] <= stamp <= WINDOW[1]}
+        return {stamp: value for stamp, value in samples.items() if stamp <= WINDOW[1]}
     finally:
         probe.close()
         processes.stop_all()
@@ -389,14 +388,18 @@ def test_lockstep_runs_repeat_sample_for_sample_in_both_layouts_and_track_the_si
     runs = {'separate': _lockstep_run(tmp_path, 'separate'),
             'composed': _lockstep_run(tmp_path, 'composed', composed=True)}
     expected = (WINDOW[1] - WINDOW[0]) // period + 1
-    for layout, run in runs.items():
+    for layout, whole in runs.items():
+        run = {stamp: value for stamp, value in whole.items() if stamp >= WINDOW[0]}
         assert len(run) == expected, \
             f'{layout}: {len(run)} of {expected} samples received; missing {_gaps(run, period)}'
-        assert all(stamp % period == 0 for stamp in run)
+        assert all(stamp % period == 0 for stamp in whole)
         unlike = sorted(stamp for stamp in run if run[stamp] != by_stamp[stamp])
+        # Where the run parts from the chain, over all it received from its first sample on.
+        parted = min((stamp for stamp in whole if whole[stamp] != by_stamp[stamp]), default=None)
         assert unlike == [], f'{layout}: {len(unlike)} of {len(run)} samples differ from the ' \
-            f'core chain, first at {unlike[0] if unlike else None} ns'
-    separate = runs['separate']
+            f'core chain, first at {unlike[0] if unlike else None} ns; the run parted from it ' \
+            f'at {parted} ns (received from {min(whole)} ns)'
+    separate = {stamp: value for stamp, value in runs['separate'].items() if stamp >= WINDOW[0]}
     errors = [0.785 + 0.3 * math.sin(2 * math.pi * 0.5 * stamp * 1e-9) - separate[stamp][0]
               for stamp in sorted(separate)]
     rms = math.sqrt(sum(e * e for e in errors) / len(errors))
