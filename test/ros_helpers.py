@@ -12,7 +12,7 @@ from ament_index_python.packages import get_package_prefix
 import yaml
 
 from dualjoint_ros.tools.experiment_scenarios import NODES
-from dualjoint_ros.tools.processes import wait_until
+from dualjoint_ros.tools.processes import wait_until, write_params_file
 
 _DOMAINS = itertools.count()
 
@@ -206,6 +206,27 @@ def watch_simulated_time(probe, label):
     return simulated_s
 
 
+def params_of(path):
+    """Return {node: {parameter: value}} of a ROS params file."""
+    return {node: dict(section['ros__parameters'])
+            for node, section in yaml.safe_load(Path(path).read_text()).items()}
+
+
+def params_in_namespace(namespace, *layers):
+    """
+    Merge params layers ({node: {parameter: value}}, a later one wins) keyed into namespace.
+
+    A params file's node keys name nodes in the root namespace: a run in a namespace of its own
+    needs them re-keyed.  An absolute key ('/**', say) is kept as it is.
+    """
+    merged = {}
+    for layer in layers:
+        for node, values in layer.items():
+            node = node if node.startswith('/') else f'{namespace}/{node}'
+            merged.setdefault(node, {}).update(values)
+    return merged
+
+
 def start_lockstep_sine(processes, probe, label, composed=False, readers=1, plant=None):
     """
     Start a lockstep sine run in the namespace run_namespace(label).
@@ -220,20 +241,10 @@ def start_lockstep_sine(processes, probe, label, composed=False, readers=1, plan
     from dualjoint_ros.tools.lifecycle import LifecycleClient
 
     namespace = run_namespace(label)
-    # A params file's node keys name nodes in the root namespace: this run's file names
-    # them in its own (the defaults, lockstep.yaml, then the run's settings).
-    sections = {}
     settings = {'reference_generator': {'profile': 'sine'},
                 'hydraulic_plant': {'autostart': False, **(plant or {})}}
-    for source in (yaml.safe_load(Path(CONFIG).read_text()),
-                   yaml.safe_load((ROOT / 'config' / 'lockstep.yaml').read_text()),
-                   {key: {'ros__parameters': values} for key, values in settings.items()}):
-        for key, values in source.items():
-            key = key if key.startswith('/') else f'{namespace}/{key}'
-            sections.setdefault(key, {'ros__parameters': {}})['ros__parameters'].update(
-                values['ros__parameters'])
-    params_file = processes.log_dir / f'{label}_sine.yaml'
-    params_file.write_text(yaml.safe_dump(sections))
+    params_file = write_params_file(processes.log_dir / f'{label}_sine.yaml', params_in_namespace(
+        namespace, params_of(CONFIG), params_of(ROOT / 'config' / 'lockstep.yaml'), settings))
     args = ('--params-file', str(params_file), '-r', f'__ns:={namespace}',
             '-r', f'/clock:={namespace}/clock')
     for name in ('system',) if composed else NODES:

@@ -19,12 +19,19 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from ros_helpers import next_domain_id, Probe, Processes, wait_until
+from ros_helpers import (
+    next_domain_id,
+    params_in_namespace,
+    params_of,
+    Probe,
+    Processes,
+    wait_until,
+)
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
-import yaml
 
 from dualjoint_ros.core.geometry import Geometry
+from dualjoint_ros.tools.processes import write_params_file
 from msg_adapters import stamp_to_ns
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -51,24 +58,6 @@ LEVELS = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
 def now_ns():
     """Return the system clock in ns: the clock of the plant's stamps in real-time mode."""
     return time.time_ns()
-
-
-def _yaml_value(value):
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, str):
-        return f"'{value}'"
-    return repr(value)
-
-
-def write_params(path, overrides):
-    """Write a ROS params file: node name -> {parameter: value}; return its path as str."""
-    lines = []
-    for node, values in overrides.items():
-        lines += [f'{node}:', '  ros__parameters:']
-        lines += [f'    {name}: {_yaml_value(value)}' for name, value in values.items()]
-    Path(path).write_text('\n'.join(lines) + '\n')
-    return str(path)
 
 
 class Diagnostics:
@@ -268,18 +257,10 @@ class System:
         self.nodes = {}
         self.probe = None
         self._restarts = 0
-        # A params file's node keys name nodes in the root namespace: this system's file
-        # names them in its own, and takes the lockstep settings over the same way.
-        params = {}
-        if lockstep:
-            for key, values in yaml.safe_load(LOCKSTEP.read_text()).items():
-                params[key] = dict(values['ros__parameters'])
-        for key, values in self.params.items():
-            params[key] = {**params.get(key, {}), **values}
-        self.params_file = write_params(
-            self.tmp_dir / f'{label}params.yaml',
-            {key if key.startswith('/') else f'{self.namespace}/{key}': values
-             for key, values in params.items()})
+        # This system's params file names its nodes in its namespace (lockstep.yaml's too).
+        self.params_file = str(write_params_file(
+            self.tmp_dir / f'{label}params.yaml', params_in_namespace(
+                self.namespace, params_of(LOCKSTEP) if lockstep else {}, self.params)))
         try:
             self.probe = FastProbe(domain_id, self.namespace)
             self.diagnostics = Diagnostics(self.probe.node, self.namespace)

@@ -23,9 +23,11 @@ import sys
 import time
 
 from fault_analysis import ms, since, swing_bound, TABLE
-from fault_support import CONFIG, INPUT_TIMEOUT_NS, SINE, WATCHDOG_PERIOD_NS, write_params
+from fault_support import CONFIG, INPUT_TIMEOUT_NS, SINE, WATCHDOG_PERIOD_NS
 import pytest
 from ros_helpers import executable, next_domain_id, Processes, wait_until
+
+from dualjoint_ros.tools.processes import write_params_file
 
 pytestmark = pytest.mark.ros
 
@@ -141,7 +143,7 @@ def start_side(names, side, domain, log_dir, params_file):
 def test_loop_across_a_veth_link_goes_safe_when_cut_and_resumes(veth_pair, tmp_path):
     names = veth_pair
     domain = next_domain_id()
-    params_file = write_params(tmp_path / 'sine.yaml', {'reference_generator': SINE})
+    params_file = str(write_params_file(tmp_path / 'sine.yaml', {'reference_generator': SINE}))
     started = []
     try:
         plant_side, at_plant = start_side(names, 'plant', domain, tmp_path, params_file)
