@@ -26,6 +26,13 @@ own ``pwrite`` (about a millisecond per flush at most) can leave a torn end; ``r
 ``metadata.yaml``.  The bag is readable from the line 'recording ...' on.
 A clean stop (SIGINT, SIGTERM, ``--duration``) writes the full MCAP summary and index.  Data
 reach the kernel at each flush, not the disk: a power cut can lose more (no fsync).
+
+Standing still.  A process that does not run for more than STOOD_STILL s (stopped with Ctrl+Z
+or SIGSTOP, or starved) can find its Fast DDS shared-memory ports marked as not OK by its peers
+and hear nothing more.  The recorder says when it stood still; if then no message comes in
+DEAF_AFTER s while publishers are matched, it joins the graph again as a new participant
+(``Session.rejoin``) and records on into the same bag; what was sent meanwhile is lost, and
+the log says so.
 """
 
 import argparse
@@ -37,6 +44,7 @@ from typing import NamedTuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
+from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -66,6 +74,10 @@ PROGRESS_PERIOD = 1.0  # s
 DRAIN_TIME = 0.2  # s, longest time spent taking already received messages after a signal
 DRAIN_QUIET = 0.05  # s without a message that ends the drain
 RECORD_DEPTH = 5000  # samples queued per subscription (10 s at 500 Hz, as a lockstep plant keeps)
+# s between two turns of the loop that mean the process stood still: Fast DDS's shared-memory
+# health check (healthy_check_timeout_ms, 1000 ms) may have marked its ports as not OK.
+STOOD_STILL = 1.0
+DEAF_AFTER = 2.0  # s with no message after standing still, publishers matched: rejoin
 
 
 class TopicSpec(NamedTuple):
@@ -142,21 +154,27 @@ def check_topics(topics):
 class Recorder(Node):
     """Subscribe (raw CDR) to the chosen topics and write every message to a BagWriter."""
 
-    def __init__(self, bag, topics, **kwargs):
-        """Subscribe to topics and add one bag connection per topic (resolved name)."""
+    def __init__(self, bag, topics, replacing=None, **kwargs):
+        """
+        Subscribe to topics and add one bag connection per topic (resolved name).
+
+        replacing: the Recorder this one takes over from (a rejoin): its bag connections and
+        its last receive stamp, so the bag goes on as one recording.
+        """
         super().__init__('recorder', **kwargs)
         self.bag = bag
-        self.last_stamp = 0
-        self.connections = {}
+        self.last_stamp = 0 if replacing is None else replacing.last_stamp
+        self.connections = {} if replacing is None else dict(replacing.connections)
         self.subscriptions_by_name = {}
         typestore = get_typestore(Stores.ROS2_JAZZY)
         clock = self.get_clock()
         for name in topics:
             spec = TOPICS[name]
-            resolved = self.resolve_topic_name(name)
-            connection = bag.add_connection(resolved, spec.type_name, typestore=typestore,
-                                            offered_qos_profiles=[bag_qos(spec.qos)])
-            self.connections[name] = connection
+            if name not in self.connections:
+                self.connections[name] = bag.add_connection(
+                    self.resolve_topic_name(name), spec.type_name, typestore=typestore,
+                    offered_qos_profiles=[bag_qos(spec.qos)])
+            connection = self.connections[name]
             self.subscriptions_by_name[name] = self.create_subscription(
                 spec.msg_class, name, self._writer(connection, clock), spec.subscription_qos(),
                 raw=True)
@@ -179,6 +197,48 @@ class Recorder(Node):
         """Return {topic as given: publishers matched}: whom the recorder hears."""
         return {name: subscription.get_publisher_count()
                 for name, subscription in self.subscriptions_by_name.items()}
+
+
+class Session:
+    """The recorder's participant on the graph: its context, its Recorder node, its executor."""
+
+    def __init__(self, ros_argv, bag, topics):
+        """Join the graph with ros_argv (remappings, parameters) and subscribe to topics."""
+        self.ros_argv, self.bag, self.topics = ros_argv, bag, topics
+        self.rejoins = 0
+        self.context, self.recorder, self.executor = self._join(None)
+
+    def _join(self, replacing):
+        """Return a new (context, Recorder, executor); replacing: the Recorder it takes over."""
+        context = Context()
+        rclpy.init(args=self.ros_argv, context=context,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            recorder = Recorder(self.bag, self.topics, replacing, context=context)
+            executor = EventsExecutor(context=context)
+            executor.add_node(recorder)
+        except BaseException:
+            context.try_shutdown()
+            raise
+        return context, recorder, executor
+
+    def rejoin(self):
+        """
+        Join again as a new participant, then leave with the old one.
+
+        The new one is created first so that it draws another participant id: other ports
+        than the ones that were marked as not OK.
+        """
+        joined = self._join(self.recorder)
+        self.leave()
+        self.context, self.recorder, self.executor = joined
+        self.rejoins += 1
+
+    def leave(self):
+        """Destroy the node and shut the context down (what was received is written)."""
+        self.executor.remove_node(self.recorder)
+        self.recorder.destroy_node()
+        self.context.try_shutdown()
 
 
 # -- command line -------------------------------------------------------------------------------
@@ -233,8 +293,9 @@ def _progress_line(elapsed, counts, publishers):
     return f'[recorder] {elapsed:6.1f} s  {total} messages  {per_topic};  publishers  {matched}'
 
 
-def summary_lines(bag, recorder, elapsed):
-    """Return the end-of-recording summary: messages and rate per topic, flushes."""
+def summary_lines(bag, session, elapsed):
+    """Return the end-of-recording summary: messages and rate per topic, flushes, rejoins."""
+    recorder = session.recorder
     counts = recorder.counts()
     lines = [f'[recorder] recorded {sum(counts.values())} messages in {elapsed:.1f} s to '
              f'{bag.path}', '| topic | type | messages | rate (Hz) |', '|---|---|---|---|']
@@ -245,78 +306,116 @@ def summary_lines(bag, recorder, elapsed):
     size = bag.mcap_path.stat().st_size
     lines.append(f'{bag.file.commits} writes to {bag.mcap_path.name} '
                  f'({size / 2**20:.2f} MiB), longest {1e3 * bag.file.longest_commit:.2f} ms')
+    if session.rejoins:
+        lines.append(f'joined the graph again {session.rejoins} times after standing still: '
+                     'messages sent meanwhile are missing')
     return lines
 
 
-def _drain(executor, recorder):
+def _drain(session):
     """Take the messages already received: spin until none came for QUIET s (at most DRAIN)."""
     now = time.monotonic()
     end, quiet_since = now + DRAIN_TIME, now
-    last = sum(recorder.counts().values())
+    last = sum(session.recorder.counts().values())
     while now < end and now - quiet_since < DRAIN_QUIET:
-        executor.spin_once(timeout_sec=0.01)
-        total, now = sum(recorder.counts().values()), time.monotonic()
+        session.executor.spin_once(timeout_sec=0.01)
+        total, now = sum(session.recorder.counts().values()), time.monotonic()
         if total != last:
             last, quiet_since = total, now
 
 
-def _spin(executor, recorder, bag, args, stop):
+class StandStillWatch:
+    """Tell a stand-still of this process; after one, tell whether messages came again."""
+
+    def __init__(self, now):
+        self.last_turn = now
+        self.since = None  # when the last stand-still ended, while no message has come since
+        self.total = 0  # messages written when it ended
+
+    def turn(self, now, recorder):
+        """
+        Record a turn of the loop at now; return what to do: None, 'rejoin', or a line to log.
+
+        A line when a stand-still of more than STOOD_STILL s ends; 'rejoin' when DEAF_AFTER s
+        later the recorder has written no message though publishers are matched.
+        """
+        stood, self.last_turn = now - self.last_turn, now
+        if stood > STOOD_STILL:
+            self.since, self.total = now, sum(recorder.counts().values())
+            return (f'[recorder] WARN stood still for {stood:.1f} s (stopped or starved): '
+                    'watching that messages come again')
+        if self.since is None:
+            return None
+        if sum(recorder.counts().values()) != self.total:
+            self.since = None
+            return None
+        if now - self.since > DEAF_AFTER and any(recorder.publishers().values()):
+            self.since = None
+            return 'rejoin'
+        return None
+
+
+def _spin(session, bag, args, stop):
     """Spin until stopped or the duration ends, flushing and reporting progress on time."""
     started = time.monotonic()
     deadline = started + args.duration if args.duration else float('inf')
     next_flush = started + args.flush_period
     next_report = started + PROGRESS_PERIOD
-    while not stop.requested and rclpy.ok():
+    watch = StandStillWatch(started)
+    while not stop.requested and session.context.ok():
         now = time.monotonic()
         if now >= deadline:
             break
         wait = min(next_flush, next_report, deadline) - now
-        executor.spin_once(timeout_sec=min(max(wait, 0.0), 0.1))
+        session.executor.spin_once(timeout_sec=min(max(wait, 0.0), 0.1))
         now = time.monotonic()
+        action = watch.turn(now, session.recorder)
+        if action == 'rejoin':
+            print(f'[recorder] WARN no message in {DEAF_AFTER:.0f} s after standing still, '
+                  'publishers matched: joining the graph again as a new participant (what '
+                  'was sent meanwhile is lost)', flush=True)
+            session.rejoin()
+        elif action is not None:
+            print(action, flush=True)
         if now >= next_flush:
             bag.checkpoint()
             next_flush = max(next_flush + args.flush_period, now)
         if now >= next_report:
+            recorder = session.recorder
             print(_progress_line(now - started, recorder.counts(), recorder.publishers()),
                   flush=True)
             next_report += PROGRESS_PERIOD
     if stop.requested:
-        _drain(executor, recorder)
+        _drain(session)
     return time.monotonic() - started
 
 
 def _record(args, ros_argv):
     """Record until SIGINT/SIGTERM or the duration; always close the bag."""
-    rclpy.init(args=ros_argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopRequest()  # the loop stops between callbacks and closes the bag
     bag = BagWriter(args.output)
     bag.set_custom_data('dualjoint_ros.recorder.topics', ','.join(args.topics))
-    recorder = None
+    session = None
     try:
         bag.open()
-        recorder = Recorder(bag, args.topics)
+        session = Session(ros_argv, bag, args.topics)
         bag.checkpoint()
-        executor = EventsExecutor()
-        executor.add_node(recorder)
         print(f'[recorder] recording {len(args.topics)} topics to {args.output} '
               f'(flush every {args.flush_period} s)', flush=True)
         elapsed = 0.0
         try:
-            elapsed = _spin(executor, recorder, bag, args, stop)
+            elapsed = _spin(session, bag, args, stop)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
-        finally:
-            executor.remove_node(recorder)
         bag.close()
-        print('\n'.join(summary_lines(bag, recorder, elapsed)), flush=True)
+        print('\n'.join(summary_lines(bag, session, elapsed)), flush=True)
     except BaseException:
         if bag.storage is not None:
             bag.checkpoint()  # keep what was received; the bag stays readable
         raise
     finally:
-        if recorder is not None:
-            recorder.destroy_node()
-        rclpy.try_shutdown()
+        if session is not None:
+            session.leave()
     return 0
 
 

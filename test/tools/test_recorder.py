@@ -9,6 +9,7 @@ the mcap package's linear (non-seeking) reader, which needs no summary.
 """
 
 import io
+import itertools
 import os
 from pathlib import Path
 import re
@@ -543,6 +544,91 @@ def test_kill_9_leaves_everything_up_to_the_last_flush(processes, domain_id, tmp
           f'{loss_window:.3f} s before the kill')
     assert repair(bag) == (0, len(everything))
     assert read_metadata(bag)['message_count'] == len(everything)
+
+
+class _Counted:
+    """A stand-in for the Recorder that StandStillWatch reads: messages written, publishers."""
+
+    def __init__(self):
+        self.written, self.matched = 0, 1
+
+    def counts(self):
+        return {'joint/state': self.written}
+
+    def publishers(self):
+        return {'joint/state': self.matched}
+
+
+def _turns(watch, counted, start, end, step=0.1):
+    """Turn the watch every step s from start to end; return [(time, what it said)]."""
+    times = [start + step * k for k in range(round((end - start) / step) + 1)]
+    return [(round(now, 3), said) for now in times
+            if (said := watch.turn(now, counted)) is not None]
+
+
+def test_stand_still_watch_tells_a_stand_still_and_asks_for_a_rejoin_only_when_deaf():
+    watch, counted = recorder.StandStillWatch(0.0), _Counted()
+    assert _turns(watch, counted, 0.5, 3.0) == []  # turns 0.1 s apart: running
+    line = watch.turn(3.0 + recorder.STOOD_STILL + 0.2, counted)
+    assert line.startswith('[recorder] WARN stood still for 1.2 s'), line
+    counted.written += 1  # a message came: the watch ends
+    assert _turns(watch, counted, 4.3, 10.0) == []
+    assert watch.turn(12.0, counted).startswith('[recorder] WARN stood still for 2.0 s')
+    # Nothing comes: a rejoin once DEAF_AFTER s have passed, and only once.
+    assert _turns(watch, counted, 12.1, 18.0) == [(12.0 + recorder.DEAF_AFTER + 0.1, 'rejoin')]
+    assert watch.turn(20.0, counted) is not None
+    counted.matched = 0  # nobody publishes: nothing to hear, no rejoin
+    assert _turns(watch, counted, 20.1, 26.0) == []
+
+
+@pytest.mark.ros
+def test_a_recorder_that_stood_still_and_hears_nothing_joins_again(processes, probe, tmp_path):
+    """
+    Stopped 1.5 s, then DEAF_AFTER s with nothing from a matched publisher: a rejoin.
+
+    That is what the recorder sees when Fast DDS has marked its shared-memory ports as not OK
+    while it stood still (a recorder stopped for 3 s, about once in 15); here the publisher
+    holds back meanwhile.  The recorder joins as a new participant and records on into the
+    same bag: the messages before and after, in one connection, the rejoin in its summary.
+    """
+    bag = tmp_path / 'bag'
+    process = _start_recorder(processes, bag, '/', '--topics', 'joint/state')
+    publisher = probe.node.create_publisher(JointState, 'joint/state', LOOP_QOS)
+    sent = itertools.count(1)
+
+    def publish():
+        msg = JointState()
+        msg.header.stamp.sec = next(sent)
+        publisher.publish(msg)
+    assert wait_until(lambda: publisher.get_subscription_count() == 1, 20)
+    written = re.compile(r'joint/state=(\d+);')  # in a progress line (then: publishers)
+    assert wait_until(lambda: publish() or any(
+        int(n) for n in written.findall(processes.log(process))), 10)
+    before = next(sent) - 1
+    os.kill(process.pid, signal.SIGSTOP)
+    try:
+        time.sleep(1.5)
+    finally:
+        os.kill(process.pid, signal.SIGCONT)
+    assert wait_until(lambda: 'joining the graph again' in processes.log(process),
+                      recorder.DEAF_AFTER + 5), processes.log(process)
+
+    def written_since_rejoin():  # messages written, in the progress lines before and after it
+        head, _, tail = processes.log(process).partition('joining the graph again')
+        then, since = ([int(n) for n in written.findall(part)] for part in (head, tail))
+        return max(since, default=0) - max(then, default=0)
+    assert wait_until(lambda: publish() or written_since_rejoin() > 0, 15, 0.01)
+    assert processes.stop(process, signal.SIGINT) == 0
+    log = processes.log(process)
+    messages, counts = read_rosbags(bag)
+    stamps = [deserialize_message(raw, JointState).header.stamp.sec for _, _, raw, _ in messages]
+    assert counts == {'/joint/state': len(stamps)}
+    # Before the stop: every message from the first the new match let through; then the
+    # messages of the new participant (the ones sent while it was not yet matched are lost).
+    kept = [sec for sec in stamps if sec <= before]
+    assert kept == list(range(kept[0], before + 1)), stamps
+    assert stamps[len(kept):] == sorted(stamps[len(kept):]) and stamps[-1] > before, stamps
+    assert 'WARN stood still for 1.' in log and 'joined the graph again 1 times' in log, log
 
 
 @pytest.mark.ros
