@@ -58,6 +58,15 @@ class InputWatchdog:
             self.tripped = True
         return self.tripped
 
+    def was_stale_at(self, time_ns):
+        """
+        Return True when the input was stale at time_ns, judged by its last arrival alone.
+
+        For a judgement as of a time before the clock's (the start of an interval simulated
+        late): the latch of is_stale holds what a later call saw, a report's included.
+        """
+        return self.last_ns is None or time_ns - self.last_ns > self.timeout_ns
+
 
 class CallLateness:
     """The largest lateness (ns) of a periodic call beyond its period, since it was last taken."""

@@ -274,9 +274,10 @@ class HydraulicPlantNode(DualJointNode):
         return 'safe output command' if self.command_safe else ''
 
     def advance(self, elapsed, as_of_ns):
-        """Simulate elapsed s with the command held, or holding if as_of_ns has a reason to."""
+        """Simulate elapsed s with the command held; holding if it was stale as of as_of_ns."""
         command = self.command
-        self.plant.advance(command[0], command[1], elapsed, bool(self.hold_reason(as_of_ns)))
+        hold = self.command_safe or self.command_input.was_stale_at(as_of_ns)
+        self.plant.advance(command[0], command[1], elapsed, hold)
 
     def send_new_sample(self, stamp_ns):
         """Publish the simulation's latest sample as the new sample stamped stamp_ns."""

@@ -139,18 +139,26 @@ class LockstepStepping:
             self.take_step()
 
     def take_step(self):
-        """Step to the sample after the answered one; the next is due a pace later."""
+        """
+        Step to the sample after the answered one; the next is due a pace later.
+
+        The command is the answer to the latest sample, so it is judged as of its arrival:
+        however long the pace or the machine held the step in wall time, it is not stale (the
+        plant would otherwise centre its valves for the step, and the run would part from
+        the one before it).
+        """
         node = self.node
         self.pending = False
         if self.pace_ns:
             self.due_ns = node.now_ns() + self.pace_ns
             self.pace_timer.reset()  # it calls on_pace when the next step is due
-        self.step(node.period, self.sim_ns + node.period_ns)
+        self.step(node.period, self.sim_ns + node.period_ns, node.command_input.last_ns)
 
-    def step(self, elapsed, stamp_ns):
-        """Advance the simulation by elapsed s, publish the sample stamped stamp_ns."""
-        self.node.advance(elapsed, self.node.now_ns())
-        self.node.send_new_sample(stamp_ns)
+    def step(self, elapsed, stamp_ns, as_of_ns=None):
+        """Advance by elapsed s, the command judged as of as_of_ns (now if None); publish."""
+        node = self.node
+        node.advance(elapsed, node.now_ns() if as_of_ns is None else as_of_ns)
+        node.send_new_sample(stamp_ns)
 
     def on_check(self):
         """Re-send the first sample until the loop answers; report a stalled loop."""

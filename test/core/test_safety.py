@@ -23,6 +23,18 @@ def test_input_is_stale_before_the_first_arrival_and_after_the_timeout():
     assert not watchdog.is_stale(63 * MS)
 
 
+def test_was_stale_at_judges_an_earlier_time_by_the_arrival_whatever_a_later_call_latched():
+    # A lockstep plant paced, or a real-time plant catching up, judges its command as of an
+    # earlier time than its clock: a report that ran in between (and latched) must not count.
+    watchdog = InputWatchdog(0.05)
+    assert watchdog.was_stale_at(0)  # nothing yet
+    watchdog.arrived(10 * MS)
+    assert watchdog.is_stale(300 * MS)  # a report after the machine stood the process still
+    assert not watchdog.was_stale_at(10 * MS) and not watchdog.was_stale_at(60 * MS)
+    assert watchdog.was_stale_at(61 * MS)
+    assert watchdog.is_stale(10 * MS)  # the latch itself stays until the next arrival
+
+
 def test_an_arrival_ahead_of_the_clock_is_fresh_until_the_clock_passes_it_by_the_timeout():
     # Under simulated time a sample's stamp can be ahead of the node's clock (its /clock
     # still on the way): the age is then 0, not negative, and counts from the stamp.

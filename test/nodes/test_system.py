@@ -337,9 +337,10 @@ def test_second_namespaced_instance_runs_without_crosstalk(processes, domain_id)
 
 WINDOW = (4_000_000_000, 8_000_000_000)  # ns of simulated time compared between two runs
 PACE = 2.0  # lockstep_real_time_factor of those runs
+STOP_S = 0.2  # s a lockstep run's plant stands still, longer than input_timeout (50 ms)
 
 
-def _lockstep_run(tmp_path, label, composed=False):
+def _lockstep_run(tmp_path, label, composed=False, stops=0):
     """
     Return {stamp: true state} of a lockstep sine run up to WINDOW's end, separate or composed.
 
@@ -348,7 +349,8 @@ def _lockstep_run(tmp_path, label, composed=False):
     (lockstep_real_time_factor): unpaced, a composed run goes at 7x and more, and the plant's
     5000 samples kept for resending (LOCKSTEP_SAMPLE_HISTORY) covered a stall of the probe of
     barely a second (CI: 1402 of 2001 received); at PACE they cover 5 s.  The probe's reader
-    keeps what it has not taken yet (keep_all_qos).
+    keeps what it has not taken yet (keep_all_qos).  stops: how many times the plant's
+    process is stood still (SIGSTOP) for STOP_S while the run goes, as a loaded machine does.
     """
     domain = next_domain_id()
     processes = Processes(domain, tmp_path)
@@ -361,6 +363,16 @@ def _lockstep_run(tmp_path, label, composed=False):
 
         def last_stamp():
             return stamp_to_ns(deserialize_message(truth[-1], JointState).header.stamp)
+        plant = next(p for p in processes.started if p.label == f'{label}_' + (
+            'system' if composed else 'hydraulic_plant'))
+        for _ in range(stops):
+            assert wait_until(lambda: truth, 60)
+            os.kill(plant.pid, signal.SIGSTOP)
+            try:
+                time.sleep(STOP_S)
+            finally:
+                os.kill(plant.pid, signal.SIGCONT)
+            time.sleep(STOP_S)
         assert wait_until(lambda: truth and last_stamp() > WINDOW[1], 120), len(truth)
         samples = {}
         for data in list(truth):
@@ -381,29 +393,49 @@ def test_lockstep_runs_repeat_sample_for_sample_in_both_layouts_and_track_the_si
     (closed_loop.simulate, config/dualjoint.yaml's defaults, the lockstep seed) bit for bit,
     so the two layouts give the same trajectory.
     """
-    period = 2_000_000
-    chained = simulate(ReferenceProfile('sine'), WINDOW[1] * 1e-9)
-    by_stamp = {(index + 1) * period: (gamma, gamma_dot) for index, (gamma, gamma_dot) in
-                enumerate(zip(chained.gamma, chained.gamma_dot))}
     runs = {'separate': _lockstep_run(tmp_path, 'separate'),
             'composed': _lockstep_run(tmp_path, 'composed', composed=True)}
-    expected = (WINDOW[1] - WINDOW[0]) // period + 1
     for layout, whole in runs.items():
-        run = {stamp: value for stamp, value in whole.items() if stamp >= WINDOW[0]}
-        assert len(run) == expected, \
-            f'{layout}: {len(run)} of {expected} samples received; missing {_gaps(run, period)}'
-        assert all(stamp % period == 0 for stamp in whole)
-        unlike = sorted(stamp for stamp in run if run[stamp] != by_stamp[stamp])
-        # Where the run parts from the chain, over all it received from its first sample on.
-        parted = min((stamp for stamp in whole if whole[stamp] != by_stamp[stamp]), default=None)
-        assert unlike == [], f'{layout}: {len(unlike)} of {len(run)} samples differ from the ' \
-            f'core chain, first at {unlike[0] if unlike else None} ns; the run parted from it ' \
-            f'at {parted} ns (received from {min(whole)} ns)'
+        _assert_repeats_the_core_chain(layout, whole)
     separate = {stamp: value for stamp, value in runs['separate'].items() if stamp >= WINDOW[0]}
     errors = [0.785 + 0.3 * math.sin(2 * math.pi * 0.5 * stamp * 1e-9) - separate[stamp][0]
               for stamp in sorted(separate)]
     rms = math.sqrt(sum(e * e for e in errors) / len(errors))
     assert rms < 5e-3, f'sine tracking RMS {1e3 * rms:.2f} mrad'
+
+
+def test_a_paced_lockstep_run_stood_still_by_the_machine_repeats_the_core_chain(tmp_path):
+    """
+    A paced composed run stood still 8 times for 0.2 s still equals the core chain.
+
+    Paced, the plant takes a step a while after its answer came; a machine that stands the
+    process still in between must not make the answer stale (valves centred for that step:
+    the run parted from the chain at one step and never came back, seen in CI).
+    """
+    _assert_repeats_the_core_chain(
+        'stood still', _lockstep_run(tmp_path, 'stood_still', composed=True, stops=8))
+
+
+def _assert_repeats_the_core_chain(layout, whole, period=2_000_000):
+    """
+    Assert that a lockstep run has every sample of WINDOW and each equals the core chain's.
+
+    The chain: closed_loop.simulate with config/dualjoint.yaml's defaults and the lockstep
+    seed.  A failure names where the run parted from it, over all it received.
+    """
+    chained = simulate(ReferenceProfile('sine'), WINDOW[1] * 1e-9)
+    by_stamp = {(index + 1) * period: (gamma, gamma_dot) for index, (gamma, gamma_dot) in
+                enumerate(zip(chained.gamma, chained.gamma_dot))}
+    run = {stamp: value for stamp, value in whole.items() if stamp >= WINDOW[0]}
+    expected = (WINDOW[1] - WINDOW[0]) // period + 1
+    assert len(run) == expected, \
+        f'{layout}: {len(run)} of {expected} samples received; missing {_gaps(run, period)}'
+    assert all(stamp % period == 0 for stamp in whole)
+    unlike = sorted(stamp for stamp in run if run[stamp] != by_stamp[stamp])
+    parted = min((stamp for stamp in whole if whole[stamp] != by_stamp[stamp]), default=None)
+    assert unlike == [], f'{layout}: {len(unlike)} of {len(run)} samples differ from the ' \
+        f'core chain, first at {unlike[0] if unlike else None} ns; the run parted from it ' \
+        f'at {parted} ns (received from {min(whole)} ns)'
 
 
 def test_lockstep_pace_bounds_the_run_and_is_changed_live(tmp_path):
